@@ -23,6 +23,8 @@ def add_commands(sub):
     s.add_argument("--horizon", default=None, metavar="T")
     s.add_argument("--dt", default=None, metavar="DT")
     s.add_argument("--chunk", default=None, metavar="N", help="lanes per compiled call (default 1024)")
+    s.add_argument("--devices", default="auto", metavar="N|auto",
+                   help="devices to split each chunk over (default auto: every GPU, or one CPU device per core)")
     s.add_argument("--force", action="store_true", help="overwrite an output directory holding another study")
     s.add_argument("--quiet", action="store_true", help="no progress bar")
 
@@ -45,9 +47,41 @@ def dispatch(args) -> int:
     raise UsageError(f"unknown command {args.command!r}")
 
 
+def parse_devices(text: str):
+    """``auto`` or a positive integer (the --devices option)."""
+    if text == "auto":
+        return "auto"
+    try:
+        n = int(text)
+    except ValueError:
+        n = 0
+    if n < 1 or str(n) != text.strip():
+        raise UsageError(f"devices must be a positive integer or 'auto', got {text!r}")
+    return n
+
+
+def setup_devices(args):
+    """Before JAX runs anything: one CPU device per core (or --devices N).  Returns the device count
+    to split chunks over (None: every local device)."""
+    from .devices import use_cpu_devices
+
+    want = parse_devices(args.devices)
+    use_cpu_devices(want)
+    return None if want == "auto" else want
+
+
+def _device_text(n):
+    from .devices import lane_devices
+
+    devs = lane_devices(n)
+    kind = getattr(devs[0], "device_kind", devs[0].platform)
+    return f"{len(devs)} {devs[0].platform} device{'s' if len(devs) > 1 else ''} ({kind})"
+
+
 def cmd_sweep(args) -> int:
     from . import sweep as S
 
+    n_devices = setup_devices(args)
     try:
         axes = []
         for item in args.axis or ():
@@ -81,9 +115,10 @@ def cmd_sweep(args) -> int:
         out = args.out or os.path.join("out", st.name)
         if not args.quiet:
             print(f"sweep {st.name}: {st.n_cells} cells ({' x '.join(f'{a.name}[{len(a.values)}]' for a in st.axes) or 'one cell'}), "
-                  f"{st.horizon:g} s at dt <= {st.dt:g} s, chunks of {min(st.chunk, st.n_cells)} lanes -> {out}",
+                  f"{st.horizon:g} s at dt <= {st.dt:g} s, chunks of {min(st.chunk, st.n_cells)} lanes "
+                  f"on {_device_text(n_devices)} -> {out}",
                   file=sys.stderr, flush=True)
-        ds = S.run_study(st, out, force=args.force, progress=not args.quiet)
+        ds = S.run_study(st, out, force=args.force, progress=not args.quiet, devices=n_devices)
     except S.StudyError as e:
         raise UsageError(str(e)) from None
     from .runner import STATUS

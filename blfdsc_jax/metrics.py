@@ -15,6 +15,7 @@ from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
+from jax.custom_batching import custom_vmap
 from jax.flatten_util import ravel_pytree
 
 from . import closed_loop, dsc, integrate, position, vehicle
@@ -167,6 +168,26 @@ def update(acc: Acc, obs: Obs, t, t_avg_from, k_theta) -> Acc:
     )
 
 
+@custom_vmap
+def eigvals_lanewise(a):
+    """``jnp.linalg.eigvals(a)`` of one matrix; under ``vmap`` on CPU, one LAPACK call per matrix.
+
+    jaxlib 0.10.2's batched CPU ``geev`` fans the batch out over XLA's intra-op thread pool and
+    blocks on it (``jax::ParallelBatchMap``); when every pool thread is already running a device's
+    computation (several host devices, one per core) all of them wait forever.  A ``lax.map`` of
+    single-matrix calls never fans out, costs the same (61 vs 66 µs per 21×21 matrix measured on
+    this 2-core machine) and gives bitwise the same eigenvalues.  Other backends keep the batched call.
+    """
+    return jnp.linalg.eigvals(a)
+
+
+@eigvals_lanewise.def_vmap
+def _eigvals_lanewise_vmap(axis_size, in_batched, a):
+    if jax.default_backend() == "cpu":
+        return jax.lax.map(eigvals_lanewise, a), True
+    return jnp.linalg.eigvals(a), True
+
+
 def stability_check(acc: Acc, f, t, x, dt) -> Acc:
     """Linearise ẋ = f(t, x) at (t, x) and record RK4's linear stability there.
 
@@ -179,7 +200,7 @@ def stability_check(acc: Acc, f, t, x, dt) -> Acc:
     jac = jax.jacfwd(lambda y: ravel_pytree(f(t, unravel(y)))[0])(flat)
     ok = jnp.all(jnp.isfinite(jac)) & acc.alive
     jac = jnp.where(ok, jac, 0.0)
-    lam = jnp.linalg.eigvals(jac)
+    lam = eigvals_lanewise(jac)
     z = dt * lam
     excess = integrate.stability_excess(z).astype(flat.dtype)
     stiff = (jnp.max(jnp.abs(z)) / integrate.RK4_REAL_LIMIT).astype(flat.dtype)

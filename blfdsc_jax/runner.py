@@ -211,16 +211,51 @@ def simulate_lane(p: P.Params, cfg: SimConfig):
 
 
 @functools.lru_cache(maxsize=32)
-def compiled(cfg: SimConfig):
-    """(init, advance, finalize), jit-compiled and vmapped over lanes; cached per config.
+def compiled(cfg: SimConfig, devices: tuple | None = None):
+    """(init, advance, finalize), jit-compiled and vmapped over lanes; cached per config and devices.
 
     ``advance(carry, p, b_start, b_stop)`` takes its block bounds as traced scalars, so a sweep
-    that advances chunks piecewise (progress, interruption) compiles it once.
+    that advances chunks piecewise (progress, interruption) compiles it once.  With several
+    ``devices`` the lane axis is split evenly over them with ``shard_map`` (each device runs the
+    same vmapped program on its own lanes; inputs must be placed with :func:`lane_sharding`).
     """
     init, advance, finalize = _lane_functions(cfg)
-    return (jax.jit(jax.vmap(init)),
-            jax.jit(jax.vmap(advance, in_axes=(0, 0, None, None)), donate_argnums=0),
-            jax.jit(jax.vmap(finalize)))
+    v_init, v_fin = jax.vmap(init), jax.vmap(finalize)
+    v_adv = jax.vmap(advance, in_axes=(0, 0, None, None))
+    if devices is not None and len(devices) > 1:
+        from jax.sharding import PartitionSpec as PS
+
+        mesh = _mesh(devices)
+        lanes, rep = PS("lanes"), PS()
+        v_init = jax.shard_map(v_init, mesh=mesh, in_specs=lanes, out_specs=lanes)
+        v_adv = jax.shard_map(v_adv, mesh=mesh, in_specs=(lanes, lanes, rep, rep), out_specs=lanes)
+        v_fin = jax.shard_map(v_fin, mesh=mesh, in_specs=lanes, out_specs=lanes)
+    return jax.jit(v_init), jax.jit(v_adv, donate_argnums=0), jax.jit(v_fin)
+
+
+def _mesh(devices):
+    from jax.sharding import Mesh
+
+    return Mesh(np.array(devices), ("lanes",))
+
+
+def lane_sharding(devices):
+    """The sharding of a lane-major array split over ``devices`` (leading axis)."""
+    from jax.sharding import NamedSharding, PartitionSpec as PS
+
+    return NamedSharding(_mesh(devices), PS("lanes"))
+
+
+MIN_LANES_PER_DEVICE = 2
+"""A device gets at least two lanes: XLA compiles a lane axis of size 1 as a degenerate one
+(different fusion, hence different round-off), see :func:`run_flat`."""
+
+
+def split_plan(n_lanes: int, n_devices: int) -> tuple[int, int]:
+    """(devices used, lanes per device) for ``n_lanes`` lanes on up to ``n_devices`` devices."""
+    used = max(1, min(n_devices, n_lanes // MIN_LANES_PER_DEVICE))
+    per = max(MIN_LANES_PER_DEVICE, -(-n_lanes // used))
+    return used, per
 
 
 class Result(dict):
@@ -263,23 +298,36 @@ def lanes_from(values: Mapping[str, Any] | P.Params | None, preset: str | None):
 
 
 def run_flat(flat: Mapping[str, np.ndarray], cfg: SimConfig, progress: Callable | None = None,
-             segment_s: float = 2.0):
+             segment_s: float = 2.0, devices=None):
     """Run N lanes given flat canonical arrays (leading axis N); returns (metrics, traj) as NumPy.
 
     The blocks are advanced in segments sized to about ``segment_s`` seconds of wall time;
     ``progress(blocks_done, n_blocks)`` is called after each.  Segmenting never changes results.
 
-    A single lane is run as two copies of itself: XLA compiles a batch dimension of size 1 as a
-    degenerate one (different fusion, hence different FMA contraction), which would make a lane's
-    round-off depend on whether it runs alone; padded, it matches the same lane in a small batch.
+    ``devices``: a sequence of JAX devices, a count of local devices, or None for all local devices
+    (:func:`blfdsc_jax.devices.lane_devices`).  The lanes are split evenly over them (padded with
+    copies of the last lane, whose results are dropped).  Where a lane lands changes its result by
+    round-off only (measured ≤ 6e-14 absolute on the paper case, 1 vs 2 host devices), as the batch
+    size does: XLA vectorises a lane axis of 8 differently from one of 512 (≤ 1e-15 relative).  A
+    lane axis of size 1 is compiled as a degenerate one (different fusion, hence different FMA
+    contraction), so every device gets at least two lanes and a single lane runs as two copies.
     """
     import time as _time
 
+    from .devices import lane_devices
+
+    devs = tuple(devices) if devices is not None and not isinstance(devices, int) else lane_devices(devices)
     n_lanes = len(next(iter(flat.values())))
-    if n_lanes == 1:
-        flat = {k: np.concatenate([np.asarray(v)] * 2) for k, v in flat.items()}
+    used, per = split_plan(n_lanes, len(devs))
+    devs = devs[:used]
+    total = used * per
+    if total > n_lanes:
+        idx = np.minimum(np.arange(total), n_lanes - 1)
+        flat = {k: np.asarray(v)[idx] for k, v in flat.items()}
     p = P.to_params(flat, dtype=jnp.dtype(cfg.dtype))
-    init, advance, finalize = compiled(cfg)
+    if used > 1:
+        p = jax.device_put(p, lane_sharding(devs))
+    init, advance, finalize = compiled(cfg, devs if used > 1 else None)
     carry = init(p)
     done, seg = 0, 1
     while done < cfg.n_blocks:
@@ -303,7 +351,7 @@ def run_flat(flat: Mapping[str, np.ndarray], cfg: SimConfig, progress: Callable 
 def rollout(params: Mapping[str, Any] | P.Params | None = None, *, preset: str | None = "paper",
             horizon: float = DEFAULT_HORIZON, dt: float = DEFAULT_DT, reference="involute",
             dtype="float64", check_every: int = DEFAULT_CHECK_EVERY, record: bool = False,
-            unroll: int = 1) -> Result:
+            unroll: int = 1, devices=None) -> Result:
     """Run a batch of closed-loop rollouts and return their per-lane metrics.
 
     ``params`` maps canonical names (see :mod:`blfdsc_jax.params`) to scalars or arrays; all
@@ -311,6 +359,8 @@ def rollout(params: Mapping[str, Any] | P.Params | None = None, *, preset: str |
     or one value).  Names left out take the ``preset``'s values.  No validation error is raised
     for an individual lane: invalid lanes come back with ``config_valid = False`` and
     ``status = "invalid_config"`` (see :data:`STATUS`); a NaN in one lane never touches another.
+    ``devices`` (all local devices by default) spreads the lanes, see :func:`run_flat`; it never
+    changes a result.
     """
     import time
 
@@ -320,7 +370,7 @@ def rollout(params: Mapping[str, Any] | P.Params | None = None, *, preset: str |
     n = int(np.prod(shape)) if shape else 1
     flat = {k: np.reshape(v, (n,) + ((3,) if k in P.VECTOR_NAMES else ())) for k, v in values.items()}
     t0 = time.perf_counter()
-    out, traj = run_flat(flat, cfg)
+    out, traj = run_flat(flat, cfg, devices=devices)
     wall = time.perf_counter() - t0
     res = Result({k: np.reshape(a, shape + a.shape[1:]) for k, a in out.items()})
     res.config, res.params, res.batch_shape, res.wall_s = cfg, dict(values), shape, wall

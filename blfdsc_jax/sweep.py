@@ -448,9 +448,16 @@ def prepare_out_dir(st: Study, out_dir: str, force: bool) -> str:
 
 
 def run_study(st: Study, out_dir: str, *, force: bool = False, progress: bool = True, heatmaps: bool = True,
-              stream=None):
-    """Run (or resume) a study into ``out_dir``; returns the xarray Dataset (also in results.nc)."""
+              stream=None, devices=None):
+    """Run (or resume) a study into ``out_dir``; returns the xarray Dataset (also in results.nc).
+
+    Each chunk's lanes are split over ``devices`` (default: every local device, see
+    :func:`blfdsc_jax.runner.run_flat`).
+    """
     from . import runner
+    from .devices import lane_devices
+
+    devs = tuple(devices) if devices is not None and not isinstance(devices, int) else lane_devices(devices)
 
     check_study(st)
     cfg = runner.make_config(horizon=st.horizon, dt=st.dt, reference=st.reference, dtype=st.dtype,
@@ -477,11 +484,11 @@ def run_study(st: Study, out_dir: str, *, force: bool = False, progress: bool = 
             bar.update(j * cfg.n_blocks + done_blocks,
                        note=f"chunk {c + 1}/{n_chunks} ({hi - lo} cells)")
 
-        out, _ = runner.run_flat(chunk_vals, cfg, progress=report)
+        out, _ = runner.run_flat(chunk_vals, cfg, progress=report, devices=devs)
         _atomic_npz(os.path.join(chunk_dir, f"chunk_{c:05d}.npz"), {k: v[: hi - lo] for k, v in out.items()})
         if kill_after and j + 1 >= kill_after:
             os.kill(os.getpid(), 9)
-    ds = assemble(st, out_dir, flat, reasons, cfg)
+    ds = assemble(st, out_dir, flat, reasons, cfg, devs)
     if heatmaps:
         from . import heatmaps as H
 
@@ -512,7 +519,7 @@ METRIC_INFO = {
 }
 
 
-def assemble(st: Study, out_dir: str, flat, reasons, cfg):
+def assemble(st: Study, out_dir: str, flat, reasons, cfg, devices=None):
     """Concatenate the chunk files into the labeled Dataset and write results.nc atomically."""
     import jax
     import xarray as xr
@@ -556,14 +563,15 @@ def assemble(st: Study, out_dir: str, flat, reasons, cfg):
         ds = ds.assign_coords(xyz=["x", "y", "z"])
     if "angle" in ds.dims:
         ds = ds.assign_coords(angle=["phi", "theta", "psi"])
-    dev = jax.devices()[0]
+    devices = tuple(devices or jax.local_devices()[:1])
+    dev = devices[0]
     ds.attrs = {
         "title": st.title or st.name, "study_name": st.name, "description": st.description,
         "study": json.dumps(st.config_json(), sort_keys=True), "package": "blfdsc_jax", "package_version": __version__,
         "jax_version": jax.__version__, "numpy_version": np.__version__, "preset": st.preset,
         "reference": st.reference, "horizon": float(cfg.horizon), "dt_requested": float(st.dt),
         "dt": float(cfg.step), "n_steps": int(cfg.n_steps), "dtype": cfg.dtype, "check_every": int(cfg.block),
-        "device": f"{dev.platform}:{getattr(dev, 'device_kind', '')} x{len(jax.devices())}",
+        "device": f"{dev.platform}:{getattr(dev, 'device_kind', '')} x{len(devices)}",
         "certificate_tol": CERTIFICATE_TOL, "status_codes": " ".join(STATUS),
         "state_names": " ".join(STATE_NAMES),
         "fixed_parameters": json.dumps({k: np.asarray(v).tolist() for k, v in

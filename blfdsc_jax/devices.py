@@ -1,0 +1,65 @@
+"""Which JAX devices the lanes of a rollout are spread over.
+
+A rollout's lanes are independent, so the batch is split evenly over the local devices of the
+default backend (:func:`lane_devices`), one ``shard_map`` shard each (:mod:`blfdsc_jax.runner`).
+On a GPU machine that is every local GPU.  On a CPU, XLA runs one computation on one core, so a
+2-core machine is used fully only as two *host devices*: :func:`use_cpu_devices` asks for them
+(``jax_num_cpu_devices``) and must run before JAX executes anything; the ``blfdsc`` CLI calls it
+with ``"auto"`` (one device per core this process may run on).
+
+Across several hosts, start every process with ``jax.distributed.initialize()``; each process then
+runs its own share of a sweep's chunks on its own local devices (README, "Scaling out").
+"""
+
+from __future__ import annotations
+
+import os
+
+import jax
+
+from .params import ParameterError
+
+
+def cpu_cores() -> int:
+    """Cores this process may run on (its affinity mask), at least 1."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):  # pragma: no cover - non-Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def use_cpu_devices(n="auto") -> int:
+    """Ask JAX for ``n`` CPU (host) devices; ``"auto"`` means :func:`cpu_cores`.  Returns the count
+    JAX will use.
+
+    Must run before the first JAX computation of the process (JAX fixes its devices then).  With
+    ``"auto"`` it is a no-op when that moment has passed, or when ``XLA_FLAGS`` already sets
+    ``--xla_force_host_platform_device_count``; an explicit ``n`` that cannot be honoured raises
+    :class:`ParameterError`, as does a bad ``n``.
+    """
+    auto = n == "auto"
+    if auto:
+        if "xla_force_host_platform_device_count" in os.environ.get("XLA_FLAGS", ""):
+            return jax.local_device_count("cpu")
+        n = cpu_cores()
+    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+        raise ParameterError(f"devices must be a positive integer or 'auto', got {n!r}")
+    try:
+        jax.config.update("jax_num_cpu_devices", n)
+    except RuntimeError as e:  # backends already initialised
+        have = jax.local_device_count("cpu")
+        if auto or have == n:
+            return have
+        raise ParameterError(f"devices: JAX already runs on {have} CPU device(s), cannot switch to {n}; "
+                             "call use_cpu_devices before any JAX computation") from e
+    return n
+
+
+def lane_devices(n: int | None = None) -> tuple:
+    """The first ``n`` (default: all) local devices of the default backend."""
+    devs = tuple(jax.local_devices())
+    if n is None:
+        return devs
+    if isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= len(devs):
+        raise ParameterError(f"devices must be an integer from 1 to {len(devs)} (local devices), got {n!r}")
+    return devs[:n]

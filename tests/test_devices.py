@@ -1,0 +1,83 @@
+"""Sharding the lane axis over local devices (two host CPU devices here, see conftest.py)."""
+
+import jax
+import numpy as np
+import pytest
+
+import blfdsc_jax as bj
+from blfdsc_jax import ParameterError, runner
+from blfdsc_jax.devices import lane_devices, use_cpu_devices
+
+# Round-off only: where a lane lands changes its vectorisation, not its arithmetic; the batch size
+# alone moves results by ~1e-15 relative, and 10 s of a stiff loop amplifies that to ~1e-13.
+RTOL, ATOL = 1e-10, 1e-12
+
+
+def test_two_host_devices_are_in_use():
+    assert jax.local_device_count() == 2
+    assert runner.split_plan(1, 2) == (1, 2)  # one lane: one device, as two copies
+    assert runner.split_plan(3, 2) == (1, 3)
+    assert runner.split_plan(5, 2) == (2, 3)  # padded to 6
+    assert runner.split_plan(1024, 2) == (2, 512)
+
+
+def _assert_same(a, b):
+    assert a.keys() == b.keys()
+    for k in a:
+        x, y = np.asarray(a[k]), np.asarray(b[k])
+        if x.dtype.kind in "fc":
+            np.testing.assert_allclose(x, y, rtol=RTOL, atol=ATOL, equal_nan=True, err_msg=k)
+        else:
+            np.testing.assert_array_equal(x, y, err_msg=k)
+
+
+def test_sharded_rollout_matches_one_device_with_a_poisoned_lane():
+    # 5 lanes (odd: padded to 6 over two devices); lane 2 is a NaN gain, lane 4 escapes the filter
+    kz = np.array([6.0, 8.0, np.nan, 10.0, 1.0])
+    one = bj.rollout({"k_zeta": kz}, preset="paper", horizon=0.3, devices=1)
+    two = bj.rollout({"k_zeta": kz}, preset="paper", horizon=0.3, devices=2)
+    _assert_same(one, two)
+    assert two["status"][2] == runner.STATUS.index("invalid_config")
+    # the healthy lanes are untouched by the poisoned one, on either device
+    clean = bj.rollout({"k_zeta": kz[[0, 1, 3]]}, preset="paper", horizon=0.3, devices=2)
+    for k in ("final_zeta", "final_eta", "max_abs_e_theta", "rk4_excess"):
+        np.testing.assert_allclose(two[k][[0, 1, 3]], clean[k], rtol=RTOL, atol=ATOL, err_msg=k)
+
+
+def test_sweep_dataset_does_not_depend_on_device_count(tmp_path):
+    from blfdsc_jax import sweep as S
+
+    def study():
+        st = S.Study(name="dev")
+        st.axes = [S.parse_axis("k_zeta", "4:10:3"), S.parse_axis("theta0", "0,0.5")]
+        st.horizon, st.chunk = 0.2, 4  # two chunks, the second padded
+        return st
+
+    a = S.run_study(study(), str(tmp_path / "one"), progress=False, heatmaps=False, devices=1)
+    b = S.run_study(study(), str(tmp_path / "two"), progress=False, heatmaps=False, devices=2)
+    assert a.attrs["device"].endswith("x1") and b.attrs["device"].endswith("x2")
+    for k in a.data_vars:
+        if a[k].dtype.kind in "fc":
+            np.testing.assert_allclose(a[k].values, b[k].values, rtol=RTOL, atol=ATOL, equal_nan=True, err_msg=k)
+        else:
+            np.testing.assert_array_equal(a[k].values, b[k].values, err_msg=k)
+
+
+def test_device_arguments_are_checked():
+    with pytest.raises(ParameterError, match="devices must be an integer from 1 to 2"):
+        lane_devices(3)
+    with pytest.raises(ParameterError, match="devices must be a positive integer or 'auto'"):
+        use_cpu_devices(0)
+    with pytest.raises(ParameterError, match="cannot switch to 3"):
+        use_cpu_devices(3)  # JAX is running on 2 already
+    assert use_cpu_devices("auto") == 2  # too late to change: keeps what runs
+
+
+def test_cli_rejects_a_bad_device_count(capsys):
+    from blfdsc_jax.cli import main
+
+    assert main(["sweep", "--axis", "k_zeta=4,6", "--horizon", "0.01", "--devices", "two", "--quiet"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["blfdsc: error: devices must be a positive integer or 'auto', got 'two'"]
+    assert main(["sweep", "--axis", "k_zeta=4,6", "--horizon", "0.01", "--devices", "4", "--quiet"]) == 2
+    assert "cannot switch to 4" in capsys.readouterr().err
