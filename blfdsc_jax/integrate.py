@@ -45,3 +45,48 @@ def stability_excess(z):
     amp = jnp.abs(rk4_amplification(z))
     exact = jnp.exp(jnp.clip(z.real, -50.0, 50.0))
     return jnp.max(amp - jnp.maximum(1.0, exact))
+
+
+def _boundary_radius_table(n: int = 181):
+    """RK4's stability boundary along rays: angles φ ∈ [π/2, π] and r(φ) = first r > 0 with
+    |R(r e^{iφ})| = 1 (bisection to 1e-13 on a 1e-3 scan).  r(π) = 2.7853, r(π/2) = 2√2."""
+    import numpy as np
+
+    phis = np.linspace(np.pi / 2, np.pi, n)
+    r = np.empty(n)
+    grid = np.arange(1, 4001) * 1e-3
+    for i, phi in enumerate(phis):
+        w = np.exp(1j * phi)
+        amp = np.abs(1 + grid * w * (1 + grid * w * (0.5 + grid * w * (1 / 6 + grid * w / 24))))
+        j = int(np.argmax(amp > 1.0))
+        lo, hi = grid[j - 1] if j else 1e-6, grid[j]
+        for _ in range(60):
+            mid = 0.5 * (lo + hi)
+            z = mid * w
+            if abs(1 + z * (1 + z * (0.5 + z * (1 / 6 + z / 24)))) > 1.0:
+                hi = mid
+            else:
+                lo = mid
+        r[i] = lo
+    return phis, r
+
+
+BOUNDARY_PHI, BOUNDARY_R = _boundary_radius_table()
+"""RK4's stability region, as its radius along rays of the closed left half-plane."""
+
+
+def max_stable_step(lam):
+    """Largest step h with every h λ_i inside RK4's stability region (∞ if no λ constrains it).
+
+    A decaying mode (Re λ < 0) must stay inside the region along its ray: h ≤ r(arg λ)/|λ|.  A
+    growing mode is a property of the closed loop, not a numerical failure, so only its rotation
+    is bounded: h ≤ 2√2/|Im λ| (the region's extent along the imaginary axis); its growth rate is
+    left to the accuracy cap ``dt_max``.  Used by ``dt = "auto"`` (:mod:`blfdsc_jax.runner`).
+    """
+    mag = jnp.abs(lam)
+    phi = jnp.clip(jnp.abs(jnp.angle(lam)), jnp.pi / 2, jnp.pi)
+    r = jnp.interp(phi, jnp.asarray(BOUNDARY_PHI), jnp.asarray(BOUNDARY_R))
+    decaying = lam.real < 0
+    h = jnp.where(decaying, r / jnp.where(mag > 0, mag, 1.0), 2.0 * 2.0 ** 0.5 / jnp.abs(lam.imag))
+    h = jnp.where(decaying & (mag > 0) | ~decaying & (lam.imag != 0), h, jnp.inf)
+    return jnp.min(h)

@@ -134,8 +134,12 @@ def init(obs: Obs, dtype) -> Acc:
     )
 
 
-def update(acc: Acc, obs: Obs, t, t_avg_from, k_theta) -> Acc:
-    """Fold one sample at time t into the accumulators (only while the lane is alive)."""
+def update(acc: Acc, obs: Obs, t, t_avg_from, k_theta, weight=1.0) -> Acc:
+    """Fold one sample at time t into the accumulators (only while the lane is alive).
+
+    ``weight`` weighs the sample in the RMS error: 1 on a uniform grid, the step that led to it
+    on a variable one (``dt = "auto"``), so the RMS is a time average either way.
+    """
     upd = acc.alive & obs.finite
     W = lambda new, old: jnp.where(upd, new, old)  # noqa: E731
     breach = upd & (jnp.abs(obs.e_theta) >= k_theta)
@@ -157,8 +161,8 @@ def update(acc: Acc, obs: Obs, t, t_avg_from, k_theta) -> Acc:
         eps2=W(_nanmax(acc.eps2, obs.eta_d_dot), acc.eps2),
         filter_error=W(_nanmax(acc.filter_error, obs.filter_err), acc.filter_error),
         max_zdd_d=W(jnp.maximum(acc.max_zdd_d, obs.zdd_d), acc.max_zdd_d),
-        sq_err_sum=jnp.where(in_avg, acc.sq_err_sum + obs.pos_err ** 2, acc.sq_err_sum),
-        sq_err_n=jnp.where(in_avg, acc.sq_err_n + 1.0, acc.sq_err_n),
+        sq_err_sum=jnp.where(in_avg, acc.sq_err_sum + weight * obs.pos_err ** 2, acc.sq_err_sum),
+        sq_err_n=jnp.where(in_avg, acc.sq_err_n + weight, acc.sq_err_n),
         t_nonfinite=jnp.where(nonfinite, t, acc.t_nonfinite),
         t_breach=jnp.where(breach, t, acc.t_breach),
         t_escape=jnp.where(escape, t, acc.t_escape),
@@ -188,11 +192,9 @@ def _eigvals_lanewise_vmap(axis_size, in_batched, a):
     return jnp.linalg.eigvals(a), True
 
 
-def stability_check(acc: Acc, f, t, x, dt) -> Acc:
-    """Linearise ẋ = f(t, x) at (t, x) and record RK4's linear stability there.
+def spectrum(acc: Acc, f, t, x):
+    """Eigenvalues of ∂f/∂x at (t, x) and whether they were measured (finite Jacobian, live lane).
 
-    ``rk4_excess``: :func:`integrate.stability_excess` of the eigenvalues dt λ of ∂f/∂x;
-    ``rk4_stiffness``: dt ρ(∂f/∂x) / 2.785 (RK4's real-axis limit), reported for information.
     A non-finite Jacobian (a dead lane) is replaced by zeros so that the LAPACK call cannot
     misbehave; the lane's event flags already say what happened.
     """
@@ -200,12 +202,27 @@ def stability_check(acc: Acc, f, t, x, dt) -> Acc:
     jac = jax.jacfwd(lambda y: ravel_pytree(f(t, unravel(y)))[0])(flat)
     ok = jnp.all(jnp.isfinite(jac)) & acc.alive
     jac = jnp.where(ok, jac, 0.0)
-    lam = eigvals_lanewise(jac)
+    return eigvals_lanewise(jac), ok
+
+
+def certify(acc: Acc, lam, ok, dt) -> Acc:
+    """Record RK4's linear stability with step ``dt`` on the spectrum ``lam``.
+
+    ``rk4_excess``: :func:`integrate.stability_excess` of the eigenvalues dt λ of ∂f/∂x;
+    ``rk4_stiffness``: dt ρ(∂f/∂x) / 2.785 (RK4's real-axis limit), reported for information.
+    """
+    dtype = acc.rk4_excess.dtype
     z = dt * lam
-    excess = integrate.stability_excess(z).astype(flat.dtype)
-    stiff = (jnp.max(jnp.abs(z)) / integrate.RK4_REAL_LIMIT).astype(flat.dtype)
+    excess = integrate.stability_excess(z).astype(dtype)
+    stiff = (jnp.max(jnp.abs(z)) / integrate.RK4_REAL_LIMIT).astype(dtype)
     return acc._replace(
         rk4_excess=jnp.where(ok, jnp.maximum(acc.rk4_excess, excess), acc.rk4_excess),
         rk4_stiffness=jnp.where(ok, jnp.maximum(acc.rk4_stiffness, stiff), acc.rk4_stiffness),
     )
 
+
+def stability_check(acc: Acc, f, t, x, dt) -> Acc:
+    """Linearise ẋ = f(t, x) at (t, x) and record RK4's linear stability there with step ``dt``
+    (:func:`spectrum` then :func:`certify`): the numerical certificate of a fixed-step run."""
+    lam, ok = spectrum(acc, f, t, x)
+    return certify(acc, lam, ok, dt)

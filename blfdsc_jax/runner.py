@@ -17,7 +17,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import closed_loop, conditions, dsc, metrics, params as P
+from . import closed_loop, conditions, dsc, integrate, metrics, params as P
 from .closed_loop import State
 from .integrate import rk4_step
 from .references import Reference, get_reference
@@ -36,61 +36,117 @@ STATUS = ("ok", "barrier_breached", "filter_escaped", "pitch_exceeded", "numeric
 """Codes of the ``status`` metric, in order."""
 
 
+DEFAULT_DT_MAX = 2.5e-4
+"""Largest step of ``dt = "auto"`` (s): an accuracy cap, 10x the fixed default (see README)."""
+AUTO_SAFETY = 0.8
+"""``dt = "auto"`` steps at this fraction of the largest stable step (margin for the stiffness
+growing between two spectral checks faster than the cos²θ predictor says)."""
+AUTO_MIN_FRACTION = 1e-3
+"""A lane of ``dt = "auto"`` that would need a step below ``dt_max`` times this stops and is
+reported ``numerically_unresolved`` (``stalled``), instead of running for ever."""
+
+
 @dataclass(frozen=True)
 class SimConfig:
-    """Static simulation settings (loop lengths, method choices): changing one recompiles."""
+    """Static simulation settings (loop lengths, method choices): changing one recompiles.
+
+    ``dt`` is a fixed RK4 step (rounded down so that horizon/dt is a whole number of blocks) or
+    ``"auto"``: each batch steps at ``min(dt_max, safety × the largest stable step of its stiffest
+    live lane)``, from the spectra measured at every stability check and, between checks, from how
+    cos²θ (which sets the attitude loop's stiffness, K_η/(I cos²θ)) has moved since (see
+    :func:`_batch_functions_auto`).
+    """
 
     horizon: float = DEFAULT_HORIZON  # s
-    dt: float = DEFAULT_DT  # s, rounded so that horizon/dt is an integer
+    dt: float | str = DEFAULT_DT  # s, rounded so that horizon/dt is an integer; or "auto"
     reference: Reference = field(default_factory=lambda: get_reference("involute"))
     check_every: int = DEFAULT_CHECK_EVERY  # steps between stability checks (and trajectory samples)
     record: bool = False  # keep the state every check_every steps (for plots)
     dtype: str = "float64"
     unroll: int = 1  # lax.scan unroll of the inner RK4 loop
+    dt_max: float = DEFAULT_DT_MAX  # s, "auto" only
+    safety: float = AUTO_SAFETY  # "auto" only
 
     def __post_init__(self):
-        validate_time(self.horizon, self.dt)
+        if self.auto:
+            validate_time(self.horizon, self.dt_max, "dt_max")
+        else:
+            validate_time(self.horizon, self.dt)
         if int(self.check_every) < 1:
             raise P.ParameterError(f"check_every must be a positive integer, got {self.check_every!r}")
         if self.dtype not in ("float64", "float32"):
             raise P.ParameterError(f"dtype must be float64 or float32, got {self.dtype!r}")
+        if not (isinstance(self.safety, (int, float)) and 0 < self.safety <= 1):
+            raise P.ParameterError(f"safety must be in (0, 1], got {self.safety!r}")
+        if self.auto and self.record:
+            raise P.ParameterError("dt = 'auto' cannot record a trajectory (its sample times differ per lane); "
+                                   "plots need a fixed dt")
+
+    @property
+    def auto(self) -> bool:
+        return isinstance(self.dt, str) and self.dt == "auto"
 
     @property
     def block(self) -> int:
         """Steps per check block (the stability check and trajectory sample run between blocks)."""
+        if self.auto:
+            return int(self.check_every)
         return max(1, min(int(self.check_every), int(math.ceil(self.horizon / self.dt))))
 
     @property
     def n_blocks(self) -> int:
+        self._fixed("n_blocks")
         return int(math.ceil(self.horizon / self.dt / self.block - 1e-9))
 
     @property
     def n_steps(self) -> int:
         """Steps taken: the smallest whole number of blocks with step <= dt."""
+        self._fixed("n_steps")
         return self.n_blocks * self.block
 
     @property
     def step(self) -> float:
         """The step actually taken, horizon / n_steps (<= the requested dt, never larger)."""
+        self._fixed("step")
         return self.horizon / self.n_steps
 
+    @property
+    def dt_text(self) -> str:
+        return f"dt auto <= {self.dt_max:g} s" if self.auto else f"dt {self.step:.3g} s"
 
-def validate_time(horizon, dt):
-    for name, v in (("horizon", horizon), ("dt", dt)):
+    def _fixed(self, what):
+        if self.auto:
+            raise AttributeError(f"SimConfig.{what} is per lane with dt = 'auto' (see the n_steps metric)")
+
+
+def validate_time(horizon, dt, dt_name="dt"):
+    if dt_name == "dt" and dt == "auto":
+        dt, dt_name = DEFAULT_DT_MAX, "dt_max"
+    for name, v in (("horizon", horizon), (dt_name, dt)):
         if isinstance(v, bool) or not isinstance(v, (int, float, np.floating, np.integer)):
-            raise P.ParameterError(f"{name} must be a number, got {v!r}")
+            raise P.ParameterError(f"{name} must be a number" + (" or 'auto'" if name == "dt" else "")
+                                   + f", got {v!r}")
         if not (math.isfinite(v) and v > 0):
             raise P.ParameterError(f"{name} must be > 0, got {v!r}")
     if dt > horizon:
-        raise P.ParameterError(f"dt must be <= horizon ({horizon}), got {dt!r}")
+        raise P.ParameterError(f"{dt_name} must be <= horizon ({horizon}), got {dt!r}")
 
 
-def _finalize(acc: metrics.Acc, x: State, p: P.Params, cfg: SimConfig) -> dict[str, Any]:
+def _finalize(acc: metrics.Acc, x: State, p: P.Params, cfg: SimConfig, ctl=None) -> dict[str, Any]:
     g, v = p.gains, p.vehicle
     dtype = x.zeta.dtype
-    T = jnp.asarray(cfg.n_steps * cfg.step, dtype)
+    if ctl is None:  # fixed step: every lane reaches the horizon in cfg.n_steps steps
+        T = jnp.asarray(cfg.n_steps * cfg.step, dtype)
+        n_steps, stalled, dt_min_used = jnp.asarray(cfg.n_steps, jnp.int32), jnp.asarray(False), T / cfg.n_steps
+    else:  # dt = "auto": a lane ends at the horizon, at its first event, or stalled
+        T, n_steps, stalled, dt_min_used = ctl.t, ctl.n, jnp.isfinite(ctl.t_stall), ctl.h_min
+        T = jnp.asarray(T, dtype)
     zd = cfg.reference(T)[0]
     out: dict[str, Any] = {f"final_{n}": getattr(x, n) for n in closed_loop.STATE_NAMES}
+    out["t_end"] = T
+    out["n_steps"] = n_steps
+    out["min_dt"] = dt_min_used
+    out["stalled"] = stalled
     out["final_position_error"] = jnp.sqrt(jnp.sum((zd - x.zeta) ** 2))
     out["rms_position_error"] = jnp.where(acc.sq_err_n > 0, jnp.sqrt(acc.sq_err_sum / jnp.maximum(acc.sq_err_n, 1.0)),
                                           jnp.nan)
@@ -125,7 +181,8 @@ def _finalize(acc: metrics.Acc, x: State, p: P.Params, cfg: SimConfig) -> dict[s
     out["rk4_stiffness_ratio"] = acc.rk4_stiffness
     event = jnp.minimum(acc.t_breach, acc.t_escape)
     nan_first = acc.t_nonfinite < event  # an escape detected at the blow-up step itself counts as the escape
-    out["numerically_resolved"] = (acc.rk4_excess <= CERTIFICATE_TOL) & ~(jnp.isfinite(acc.t_nonfinite) & nan_first)
+    out["numerically_resolved"] = ((acc.rk4_excess <= CERTIFICATE_TOL) & ~(jnp.isfinite(acc.t_nonfinite) & nan_first)
+                                   & ~stalled)
     positive = jnp.stack([v.mass, v.Ixx, v.Iyy, v.Izz, g.k_zeta, g.alpha_zeta, g.gamma_zeta, jnp.min(g.K_eta),
                           jnp.min(g.A_eta), g.tau1, g.tau2, g.alpha_tau, g.k_theta])
     out["config_valid"] = (jnp.all(positive > 0) & (jnp.abs(p.init.theta0) < math.pi / 2)
@@ -145,9 +202,31 @@ class Carry(NamedTuple):
     k1: State  # Vec3 form
     acc: metrics.Acc
     traj: Any  # State of (n_blocks + 1, 3) arrays when recording, else None
+    ctl: Any = None  # StepControl with dt = "auto", else None
+
+
+class StepControl(NamedTuple):
+    """Step control of ``dt = "auto"``: one time grid per batch (per device shard).
+
+    ``t``, ``n``, ``h_last``, ``h_min`` have shape (1,) per shard; the rest are per lane.
+    """
+
+    t: Any  # the batch's time
+    n: Any  # steps taken (int32)
+    h_last: Any  # the last step taken (the one the next check certifies)
+    h_min: Any  # smallest step taken (the clipped last step excluded)
+    h_stab: Any  # per lane: largest stable step at the last spectral check (inf if not measured)
+    c2_ref: Any  # per lane: cos²θ at the last spectral check
+    t_stall: Any  # per lane: when the lane stalled (needed a step < AUTO_MIN_FRACTION dt_max), else inf
 
 
 def _lane_functions(cfg: SimConfig):
+    """(init, advance, finalize) of one lane (fixed ``dt``); ``advance`` runs blocks [b_start, b_stop).
+
+    Every step is ``cfg.step``; the time is computed from the step index, shared by all lanes, so
+    the reference trajectory is evaluated once per step for the whole batch.  ``dt = "auto"`` is
+    :func:`_batch_functions_auto`.
+    """
     ref = cfg.reference
     dt = cfg.step
     dtype = jnp.dtype(cfg.dtype)
@@ -159,13 +238,8 @@ def _lane_functions(cfg: SimConfig):
 
     def init(p: P.Params) -> Carry:
         f = lambda t, x: closed_loop.vector_field(t, x, p, ref)  # noqa: E731
-        x0 = closed_loop.as_vec3(closed_loop.initial_state(p, ref))  # integrated as 21 scalars
-        t0 = jnp.asarray(0.0, dtype)
-        tm = closed_loop.terms(t0, x0, p, ref)
-        k1 = closed_loop.derivative(x0, tm, p)
-        obs0 = metrics.observe(t0, x0, tm, p, ref)
-        acc = metrics.update(metrics.init(obs0, dtype), obs0, t0, t_avg_from, p.gains.k_theta)
-        acc = metrics.stability_check(acc, f, t0, x0, jnp.asarray(dt, dtype))
+        x0, k1, acc = _initial(p, cfg, t_avg_from)
+        acc = metrics.stability_check(acc, f, jnp.asarray(0.0, dtype), x0, jnp.asarray(dt, dtype))
         traj = None
         if cfg.record:
             traj = jax.tree_util.tree_map(lambda a: jnp.zeros((cfg.n_blocks + 1,) + a.shape, a.dtype).at[0].set(a),
@@ -175,10 +249,7 @@ def _lane_functions(cfg: SimConfig):
     def advance(carry: Carry, p: P.Params, b_start, b_stop) -> Carry:
         """Blocks [b_start, b_stop) of B RK4 steps each; traced bounds, so one compile serves all."""
         f = lambda t, x: closed_loop.vector_field(t, x, p, ref)  # noqa: E731
-
-        def f_obs(t, x):
-            tm = closed_loop.terms(t, x, p, ref)
-            return closed_loop.derivative(x, tm, p), metrics.observe(t, x, tm, p, ref)
+        f_obs = _f_obs(p, ref)
 
         def step(c, k):
             x, k1, acc = c
@@ -204,6 +275,143 @@ def _lane_functions(cfg: SimConfig):
     return init, advance, finalize
 
 
+def _f_obs(p, ref):
+    def f_obs(t, x):
+        tm = closed_loop.terms(t, x, p, ref)
+        return closed_loop.derivative(x, tm, p), metrics.observe(t, x, tm, p, ref)
+
+    return f_obs
+
+
+def _initial(p, cfg, t_avg_from):
+    """State (Vec3 form), its derivative and the accumulators after the t = 0 sample."""
+    ref, dtype = cfg.reference, jnp.dtype(cfg.dtype)
+    x0 = closed_loop.as_vec3(closed_loop.initial_state(p, ref))  # integrated as 21 scalars
+    t0 = jnp.asarray(0.0, dtype)
+    tm = closed_loop.terms(t0, x0, p, ref)
+    k1 = closed_loop.derivative(x0, tm, p)
+    obs0 = metrics.observe(t0, x0, tm, p, ref)
+    acc = metrics.update(metrics.init(obs0, dtype), obs0, t0, t_avg_from, p.gains.k_theta)
+    return x0, k1, acc
+
+
+def _cos2_theta(x):
+    return jnp.cos(x.eta[1]) ** 2
+
+
+def _batch_functions_auto(cfg: SimConfig):
+    """(init, advance, finalize) of ``dt = "auto"`` on a batch of lanes (leading axis).
+
+    The lanes of a batch share one time grid, so the reference is evaluated once per step as with a
+    fixed step.  Before each step the batch takes
+
+        h = min(dt_max, min over live lanes of safety · h_stab · min(1, cos²θ / cos²θ_check)),
+
+    ``h_stab`` being a lane's largest stable RK4 step on the spectrum of ∂f/∂x at the last check
+    (:func:`integrate.max_stable_step`) and the cos²θ ratio the attitude loop's stiffness
+    K_η/(I cos²θ) growing since (never credited when it falls; the next check does that); the last
+    step lands on the horizon.  Every check certifies, lane by lane, the step just taken and the one
+    about to be taken.  A lane that would need a step below ``AUTO_MIN_FRACTION · dt_max`` stalls:
+    its metrics freeze there, it no longer sets the step and it is ``numerically_unresolved``.
+    Dead lanes (events, NaN) never set the step, so they cannot slow or change the others.  The
+    step *is* shared: a lane's result depends on its batch-mates at the integrator-error level,
+    which is why a sweep groups lanes by the step they need (``sweep``).
+    """
+    ref = cfg.reference
+    dtype = jnp.dtype(cfg.dtype)
+    B = cfg.block
+    T = float(cfg.horizon)
+    dt_max, safety = float(cfg.dt_max), float(cfg.safety)
+    h_floor = dt_max * AUTO_MIN_FRACTION
+    t_avg_from = 0.75 * T
+    c = lambda v: jnp.asarray(v, dtype)  # noqa: E731
+
+    def field(p):
+        return lambda t, x: closed_loop.vector_field(t, x, p, ref)
+
+    def lane_init(p):
+        x0, k1, acc = _initial(p, cfg, t_avg_from)
+        lam, ok = metrics.spectrum(acc, field(p), c(0.0), x0)
+        return x0, k1, acc, lam, ok
+
+    def lane_certify(acc, lam, ok, h):
+        return metrics.certify(acc, lam, ok, h)
+
+    def lane_step(x, k1, acc, p, t, h, t1):
+        x1 = rk4_step(field(p), t, x, h, k1)
+        k1n, obs = _f_obs(p, ref)(t1, x1)
+        return x1, k1n, metrics.update(acc, obs, t1, t_avg_from, p.gains.k_theta, weight=h)
+
+    def stab(lam, ok):
+        return jnp.where(ok, jax.vmap(integrate.max_stable_step)(lam), c(jnp.inf))
+
+    def plan(ctl, acc, x):
+        """(h, stalled lanes) for the next step of the batch."""
+        want = safety * ctl.h_stab * jnp.minimum(1.0, _cos2_theta(x) / ctl.c2_ref)
+        live = acc.alive & ~jnp.isfinite(ctl.t_stall)
+        stall = live & ~(want >= h_floor)  # also catches a NaN plan
+        h = jnp.minimum(c(dt_max), jnp.min(jnp.where(live & ~stall, want, c(jnp.inf))))
+        return h, stall
+
+    def init(p: P.Params) -> Carry:
+        x0, k1, acc, lam, ok = jax.vmap(lane_init)(p)
+        h_stab = stab(lam, ok)
+        ctl = StepControl(t=jnp.zeros((1,), dtype), n=jnp.zeros((1,), jnp.int32), h_last=jnp.zeros((1,), dtype),
+                          h_min=jnp.full((1,), jnp.inf, dtype), h_stab=h_stab, c2_ref=_cos2_theta(x0),
+                          t_stall=jnp.full_like(h_stab, jnp.inf))
+        h0, _ = plan(ctl, acc, x0)
+        acc = jax.vmap(lane_certify, in_axes=(0, 0, 0, None))(acc, lam, ok, h0)  # the first step
+        return Carry(x0, k1, acc, None, ctl)
+
+    def advance(carry: Carry, p: P.Params, b_start, b_stop) -> Carry:
+        def step(cr, _):
+            x, k1, acc, ctl = cr
+            t = ctl.t[0]
+            want, stall = plan(ctl, acc, x)
+            moving = t < T
+            last = t + want * (1.0 + 1e-9) >= T  # a sliver below 1e-9 steps joins the last step
+            # past the horizon h = 0: x + 0·k = x, the same k1 and a zero-weight, repeated sample,
+            # so the rest of the block changes nothing (cheaper than selecting the old carry)
+            h = jnp.where(moving, jnp.where(last, T - t, want), 0.0)
+            t1 = jnp.where(moving & last, c(T), t + h)
+            acc = acc._replace(alive=acc.alive & ~stall)
+            x, k1, acc = jax.vmap(lane_step, in_axes=(0, 0, 0, 0, None, None, None))(x, k1, acc, p, t, h, t1)
+            ctl = ctl._replace(
+                t=t1[None], n=ctl.n + moving.astype(jnp.int32),
+                h_last=jnp.where(moving & ~last, h, ctl.h_last[0])[None],
+                h_min=jnp.where(moving & ~last, jnp.minimum(ctl.h_min[0], h), ctl.h_min[0])[None],
+                t_stall=jnp.where(stall, t, ctl.t_stall))
+            return (x, k1, acc, ctl), None
+
+        def block(b, cr: Carry) -> Carry:
+            n0 = cr.ctl.n[0]
+            (x, k1, acc, ctl), _ = jax.lax.scan(step, (cr.x, cr.k1, cr.acc, cr.ctl), None, length=B,
+                                                unroll=min(cfg.unroll, B))
+            moved = ctl.n[0] > n0
+            lam, ok = jax.vmap(lambda a, p, xx: metrics.spectrum(a, field(p), ctl.t[0], xx))(acc, p, x)
+            ok = ok & moved
+            h_stab = jnp.where(ok, stab(lam, ok), ctl.h_stab)
+            ctl = ctl._replace(h_stab=h_stab, c2_ref=jnp.where(ok, _cos2_theta(x), ctl.c2_ref))
+            h_next, _ = plan(ctl, acc, x)
+            cert = jax.vmap(lane_certify, in_axes=(0, 0, 0, None))
+            acc = cert(cert(acc, lam, ok, ctl.h_last[0]), lam, ok & (ctl.t[0] < T), h_next)
+            return Carry(x, k1, acc, None, ctl)
+
+        return jax.lax.fori_loop(b_start, b_stop, block, carry)
+
+    def finalize(carry: Carry, p: P.Params):
+        ctl = carry.ctl
+        n_lanes = ctl.h_stab.shape[0]
+        per_lane = lambda v: jnp.broadcast_to(v[0], (n_lanes,))  # noqa: E731
+        h_min = jnp.where(jnp.isfinite(ctl.h_min), ctl.h_min, ctl.t)  # a one-step run
+        lane = StepControl(t=per_lane(ctl.t), n=per_lane(ctl.n), h_last=per_lane(ctl.h_last),
+                           h_min=per_lane(h_min), h_stab=ctl.h_stab, c2_ref=ctl.c2_ref, t_stall=ctl.t_stall)
+        fin = jax.vmap(lambda acc, x, p, ctl: _finalize(acc, closed_loop.as_arrays(x), p, cfg, ctl))
+        return fin(carry.acc, carry.x, p, lane), None
+
+    return init, advance, finalize
+
+
 def simulate_lane(p: P.Params, cfg: SimConfig):
     """One whole closed-loop rollout (unbatched): (metrics dict, trajectory or None)."""
     init, advance, finalize = _lane_functions(cfg)
@@ -219,9 +427,12 @@ def compiled(cfg: SimConfig, devices: tuple | None = None):
     ``devices`` the lane axis is split evenly over them with ``shard_map`` (each device runs the
     same vmapped program on its own lanes; inputs must be placed with :func:`lane_sharding`).
     """
-    init, advance, finalize = _lane_functions(cfg)
-    v_init, v_fin = jax.vmap(init), jax.vmap(finalize)
-    v_adv = jax.vmap(advance, in_axes=(0, 0, None, None))
+    if cfg.auto:
+        v_init, v_adv, v_fin = _batch_functions_auto(cfg)
+    else:
+        init, advance, finalize = _lane_functions(cfg)
+        v_init, v_fin = jax.vmap(init), jax.vmap(finalize)
+        v_adv = jax.vmap(advance, in_axes=(0, 0, None, None))
     if devices is not None and len(devices) > 1:
         from jax.sharding import PartitionSpec as PS
 
@@ -279,14 +490,14 @@ def _as_float(v):
 
 
 def make_config(*, horizon=DEFAULT_HORIZON, dt=DEFAULT_DT, reference="involute", check_every=DEFAULT_CHECK_EVERY,
-                record=False, dtype="float64", unroll=1) -> SimConfig:
+                record=False, dtype="float64", unroll=1, dt_max=DEFAULT_DT_MAX, safety=AUTO_SAFETY) -> SimConfig:
     if dtype in (np.float64, jnp.float64):
         dtype = "float64"
     elif dtype in (np.float32, jnp.float32):
         dtype = "float32"
     return SimConfig(horizon=_as_float(horizon), dt=_as_float(dt),
                      reference=get_reference(reference), check_every=int(check_every), record=bool(record),
-                     dtype=str(dtype), unroll=int(unroll))
+                     dtype=str(dtype), unroll=int(unroll), dt_max=_as_float(dt_max), safety=_as_float(safety))
 
 
 def lanes_from(values: Mapping[str, Any] | P.Params | None, preset: str | None):
@@ -329,19 +540,36 @@ def run_flat(flat: Mapping[str, np.ndarray], cfg: SimConfig, progress: Callable 
         p = jax.device_put(p, lane_sharding(devs))
     init, advance, finalize = compiled(cfg, devs if used > 1 else None)
     carry = init(p)
-    done, seg = 0, 1
-    while done < cfg.n_blocks:
-        stop = min(cfg.n_blocks, done + seg)
-        t0 = _time.perf_counter()
-        carry = advance(carry, p, jnp.int32(done), jnp.int32(stop))
-        jax.block_until_ready(carry.x)
-        el = _time.perf_counter() - t0
-        n_done = stop - done
-        done = stop
+    if cfg.auto:  # progress in thousandths of the horizon (the slowest device's time)
+        total, done_blocks, seg = 1000, 0, 1
+        while True:
+            t0 = _time.perf_counter()
+            carry = advance(carry, p, jnp.int32(done_blocks), jnp.int32(done_blocks + seg))
+            t_now = float(np.min(np.asarray(carry.ctl.t)))
+            el = _time.perf_counter() - t0
+            done_blocks += seg
+            if t_now >= cfg.horizon:
+                break
+            if progress is not None:
+                progress(min(total - 1, int(1000 * t_now / cfg.horizon)), total)
+            if el > 0:
+                seg = max(1, int(seg * segment_s / el))
         if progress is not None:
-            progress(done, cfg.n_blocks)
-        if el > 0:  # next segment sized from this one's rate (the first includes compilation)
-            seg = max(1, min(cfg.n_blocks, int(n_done * segment_s / el)))
+            progress(total, total)
+    else:
+        done, seg = 0, 1
+        while done < cfg.n_blocks:
+            stop = min(cfg.n_blocks, done + seg)
+            t0 = _time.perf_counter()
+            carry = advance(carry, p, jnp.int32(done), jnp.int32(stop))
+            jax.block_until_ready(carry.x)
+            el = _time.perf_counter() - t0
+            n_done = stop - done
+            done = stop
+            if progress is not None:
+                progress(done, cfg.n_blocks)
+            if el > 0:  # next segment sized from this one's rate (the first includes compilation)
+                seg = max(1, min(cfg.n_blocks, int(n_done * segment_s / el)))
     out, traj = finalize(carry, p)
     out = jax.tree_util.tree_map(lambda a: np.asarray(a)[:n_lanes], out)
     traj = None if traj is None else jax.tree_util.tree_map(lambda a: np.asarray(a)[:n_lanes], traj)
@@ -351,7 +579,7 @@ def run_flat(flat: Mapping[str, np.ndarray], cfg: SimConfig, progress: Callable 
 def rollout(params: Mapping[str, Any] | P.Params | None = None, *, preset: str | None = "paper",
             horizon: float = DEFAULT_HORIZON, dt: float = DEFAULT_DT, reference="involute",
             dtype="float64", check_every: int = DEFAULT_CHECK_EVERY, record: bool = False,
-            unroll: int = 1, devices=None) -> Result:
+            unroll: int = 1, devices=None, dt_max: float = DEFAULT_DT_MAX) -> Result:
     """Run a batch of closed-loop rollouts and return their per-lane metrics.
 
     ``params`` maps canonical names (see :mod:`blfdsc_jax.params`) to scalars or arrays; all
@@ -359,13 +587,15 @@ def rollout(params: Mapping[str, Any] | P.Params | None = None, *, preset: str |
     or one value).  Names left out take the ``preset``'s values.  No validation error is raised
     for an individual lane: invalid lanes come back with ``config_valid = False`` and
     ``status = "invalid_config"`` (see :data:`STATUS`); a NaN in one lane never touches another.
-    ``devices`` (all local devices by default) spreads the lanes, see :func:`run_flat`; it never
-    changes a result.
+    ``devices`` (all local devices by default) spreads the lanes, see :func:`run_flat`; it changes
+    results by round-off only.  ``dt="auto"`` lets every lane pick its own step from the closed
+    loop's stiffness, at most ``dt_max`` (:class:`SimConfig`); the ``n_steps`` and ``min_dt``
+    metrics say what it took.
     """
     import time
 
     cfg = make_config(horizon=horizon, dt=dt, reference=reference, check_every=check_every, record=record,
-                      dtype=dtype, unroll=unroll)
+                      dtype=dtype, unroll=unroll, dt_max=dt_max)
     values, shape = lanes_from(params, preset)
     n = int(np.prod(shape)) if shape else 1
     flat = {k: np.reshape(v, (n,) + ((3,) if k in P.VECTOR_NAMES else ())) for k, v in values.items()}
