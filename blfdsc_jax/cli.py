@@ -105,7 +105,9 @@ def build_parser() -> argparse.ArgumentParser:
     _reference_arg(s)
     s.add_argument("--set", action="append", metavar="NAME=VALUE", help="override a parameter (repeatable)")
     s.add_argument("--horizon", default=None, metavar="T", help=f"simulated time in s (default {DEFAULT_HORIZON:g})")
-    s.add_argument("--dt", default=None, metavar="DT", help=f"RK4 step in s (default {DEFAULT_DT:g})")
+    s.add_argument("--dt", default=None, metavar="DT|auto",
+                   help=f"RK4 step in s (default {DEFAULT_DT:g}), or auto: stiffness-controlled, certified")
+    s.add_argument("--dt-max", default=None, metavar="S", help="largest step of --dt auto (default 2.5e-4 s)")
     s.add_argument("--dtype", default="float64", choices=("float64", "float32"))
     s.add_argument("--json", action="store_true", help="print exactly one JSON object on stdout")
     s.add_argument("--plot", default=None, metavar="DIR", help="write the Fig. 2 and Fig. 3 PNGs into DIR")
@@ -120,8 +122,14 @@ def cmd_simulate(args) -> int:
     from . import runner as R
 
     horizon = parse_time("horizon", args.horizon, R.DEFAULT_HORIZON)
-    dt = parse_time("dt", args.dt, R.DEFAULT_DT)
-    R.validate_time(horizon, dt)
+    dt = "auto" if args.dt == "auto" else parse_time("dt", args.dt, R.DEFAULT_DT)
+    dt_max = parse_time("dt_max", args.dt_max, R.DEFAULT_DT_MAX)
+    if dt == "auto":
+        R.validate_time(horizon, dt_max, "dt_max")
+        if args.plot is not None:
+            raise UsageError("--plot needs a fixed --dt (dt auto's sample times differ per lane)")
+    else:
+        R.validate_time(horizon, dt)
     ref = args.reference or "involute"
     from .references import get_reference
 
@@ -134,9 +142,11 @@ def cmd_simulate(args) -> int:
     R.validate_single(values, reference=ref)
     record = args.plot is not None
     if not args.json:
-        print(f"simulating {horizon:g} s at dt = {dt:g} s ({int(round(horizon / dt))} RK4 steps, {args.dtype}); "
+        steps = "stiffness-controlled steps" if dt == "auto" else f"{int(round(horizon / dt))} RK4 steps"
+        at = f"dt auto <= {dt_max:g} s" if dt == "auto" else f"dt = {dt:g} s"
+        print(f"simulating {horizon:g} s at {at} ({steps}, {args.dtype}); "
               "the first call compiles (10-30 s)...", file=sys.stderr, flush=True)
-    res = R.rollout(values, preset=None, horizon=horizon, dt=dt, reference=ref, dtype=args.dtype,
+    res = R.rollout(values, preset=None, horizon=horizon, dt=dt, dt_max=dt_max, reference=ref, dtype=args.dtype,
                     record=record, check_every=40 if record else R.DEFAULT_CHECK_EVERY)
     plots = []
     if record:
@@ -167,8 +177,10 @@ def result_json(res, sets, args, ref, plots) -> dict:
         out[k] = _jsonable(v)
     out["status"] = STATUS[int(res["status"])]
     out["final_state"] = {n: _jsonable(res[f"final_{n}"]) for n in STATE_NAMES}
-    out["config"] = {"preset": args.preset, "reference": ref, "horizon": res.config.horizon, "dt": res.config.step,
-                     "n_steps": res.config.n_steps, "dtype": res.config.dtype,
+    cfg = res.config
+    out["config"] = {"preset": args.preset, "reference": ref, "horizon": cfg.horizon,
+                     "dt": "auto" if cfg.auto else cfg.step, "dt_max": cfg.dt_max if cfg.auto else cfg.step,
+                     "n_steps": int(res["n_steps"]), "dtype": cfg.dtype,
                      "params": {k: _jsonable(v) for k, v in res.params.items()}}
     out["plots"] = plots
     return out
@@ -182,7 +194,8 @@ def summary_text(res, ref, preset, plots) -> str:
     yes = lambda k: "yes" if bool(r[k]) else "NO"  # noqa: E731
     cfg = res.config
     lines = [
-        f"BLF-DSC closed loop: preset {preset}, reference {ref}, {cfg.horizon:g} s, dt {cfg.step:.3g} s, {cfg.dtype}",
+        f"BLF-DSC closed loop: preset {preset}, reference {ref}, {cfg.horizon:g} s, {cfg.dt_text}, "
+        f"{int(r['n_steps'])} RK4 steps (smallest {float(r['min_dt']):.3g} s), {cfg.dtype}",
         f"  status                        {STATUS[int(r['status'])]}",
         "numerical certificate",
         f"  numerically resolved          {yes('numerically_resolved')}   (RK4 over-amplification {f('rk4_excess', '.2e')}, "

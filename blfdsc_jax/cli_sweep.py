@@ -21,7 +21,9 @@ def add_commands(sub):
     s.add_argument("--preset", default=None, help="parameter preset (default: the study's, else paper)")
     s.add_argument("--reference", default=None, metavar="NAME")
     s.add_argument("--horizon", default=None, metavar="T")
-    s.add_argument("--dt", default=None, metavar="DT")
+    s.add_argument("--dt", default=None, metavar="DT|auto",
+                   help="fixed RK4 step in s, or auto (stiffness-controlled, certified; default: the study's)")
+    s.add_argument("--dt-max", default=None, metavar="S", help="largest step of --dt auto (default 2.5e-4 s)")
     s.add_argument("--chunk", default=None, metavar="N", help="lanes per compiled call (default 1024)")
     s.add_argument("--devices", default="auto", metavar="N|auto",
                    help="devices to split each chunk over (default auto: every GPU, or one CPU device per core)")
@@ -103,19 +105,21 @@ def cmd_sweep(args) -> int:
             if st.preset not in P.PRESETS:
                 raise UsageError(f"preset must be one of {', '.join(P.PRESETS)}, got {st.preset!r}")
         horizon = parse_time("horizon", args.horizon, None) if args.horizon is not None else None
-        dt = parse_time("dt", args.dt, None) if args.dt is not None else None
+        dt = None if args.dt is None else "auto" if args.dt == "auto" else parse_time("dt", args.dt, None)
+        dt_max = parse_time("dt_max", args.dt_max, None) if args.dt_max is not None else None
         chunk = None
         if args.chunk is not None:
             c = parse_number("chunk", args.chunk)
             if c != int(c) or c < 1:
                 raise UsageError(f"chunk must be a positive integer, got {args.chunk!r}")
             chunk = int(c)
-        st = S.apply_overrides(st, axes=axes, sets=sets, reference=args.reference, horizon=horizon, dt=dt, chunk=chunk)
+        st = S.apply_overrides(st, axes=axes, sets=sets, reference=args.reference, horizon=horizon, dt=dt, chunk=chunk,
+                               dt_max=dt_max)
         S.check_study(st)
         out = args.out or os.path.join("out", st.name)
         if not args.quiet:
             print(f"sweep {st.name}: {st.n_cells} cells ({' x '.join(f'{a.name}[{len(a.values)}]' for a in st.axes) or 'one cell'}), "
-                  f"{st.horizon:g} s at dt <= {st.dt:g} s, chunks of {min(st.chunk, st.n_cells)} lanes "
+                  f"{st.horizon:g} s at {st.dt_text}, chunks of {min(st.chunk, st.n_cells)} lanes "
                   f"on {_device_text(n_devices)} -> {out}",
                   file=sys.stderr, flush=True)
         ds = S.run_study(st, out, force=args.force, progress=not args.quiet, devices=n_devices)

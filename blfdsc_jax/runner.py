@@ -610,6 +610,35 @@ def rollout(params: Mapping[str, Any] | P.Params | None = None, *, preset: str |
     return res
 
 
+@functools.lru_cache(maxsize=8)
+def _initial_step_fn(reference: Reference, dtype: str):
+    def one(p):
+        x0, _, acc = _initial(p, make_config(reference=reference, dtype=dtype), 1.0)
+        lam, ok = metrics.spectrum(acc, lambda t, x: closed_loop.vector_field(t, x, p, reference),
+                                   jnp.asarray(0.0, dtype), x0)
+        return jnp.where(ok, integrate.max_stable_step(lam), jnp.nan)
+
+    return jax.jit(jax.vmap(one))
+
+
+def initial_stable_step(flat: Mapping[str, np.ndarray], reference="involute", dtype="float64",
+                        batch: int = 1024) -> np.ndarray:
+    """Largest stable RK4 step at t = 0 of each lane (NaN where it cannot be measured).
+
+    What a ``dt = "auto"`` sweep groups its cells by (:func:`blfdsc_jax.sweep.run_study`); runs in
+    batches of ``batch`` lanes (the last padded) so that one compilation serves any grid.
+    """
+    ref = get_reference(reference)
+    fn = _initial_step_fn(ref, str(dtype))
+    n = len(next(iter(flat.values())))
+    out = np.empty(n)
+    for lo in range(0, n, batch):
+        idx = np.minimum(np.arange(lo, lo + batch), n - 1)
+        p = P.to_params({k: np.asarray(v)[idx] for k, v in flat.items()}, dtype=jnp.dtype(dtype))
+        out[lo:lo + batch] = np.asarray(fn(p))[: min(batch, n - lo)]
+    return out
+
+
 def initial_pitch_error(params: Mapping[str, Any] | None = None, *, preset: str | None = "paper",
                         reference="involute") -> np.ndarray:
     """|e_θ(0)| = |θ_d(0) − θ(0)| (η_c(0) = η_d(0)) for each lane; must be < k_θ."""

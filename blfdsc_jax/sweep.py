@@ -32,7 +32,7 @@ BYTES_PER_LANE = 64 * 1024
 MEMORY_BUDGET = 8 * 2 ** 30
 """Largest memory a chunk may plan for (8 GiB): chunk ≤ MEMORY_BUDGET / BYTES_PER_LANE lanes."""
 DEFAULT_CHUNK = 1024
-STUDY_KEYS = ("title", "description", "preset", "reference", "horizon", "dt", "dtype", "chunk", "check_every",
+STUDY_KEYS = ("title", "description", "preset", "reference", "horizon", "dt", "dt_max", "dtype", "chunk", "check_every",
               "set", "axes", "heatmap")
 HEATMAP_KEYS = ("x", "y", "at", "reduce", "metrics", "largest", "require")
 FORMAT_VERSION = 1
@@ -60,7 +60,8 @@ class Study:
     preset: str = "paper"
     reference: str = "involute"
     horizon: float = 10.0
-    dt: float = 2.5e-5
+    dt: float | str = 2.5e-5  # or "auto"
+    dt_max: float = 2.5e-4  # dt = "auto" only (runner.DEFAULT_DT_MAX)
     dtype: str = "float64"
     chunk: int = DEFAULT_CHUNK
     check_every: int = 200
@@ -78,10 +79,17 @@ class Study:
 
     def config_json(self) -> dict:
         """Everything that determines the numbers (the resume fingerprint)."""
-        return {"format": FORMAT_VERSION, "preset": self.preset, "reference": self.reference,
-                "horizon": self.horizon, "dt": self.dt, "dtype": self.dtype, "chunk": self.chunk,
-                "check_every": self.check_every, "set": {k: _plain(v) for k, v in self.sets.items()},
-                "axes": [a.to_json() for a in self.axes]}
+        out = {"format": FORMAT_VERSION, "preset": self.preset, "reference": self.reference,
+               "horizon": self.horizon, "dt": self.dt, "dtype": self.dtype, "chunk": self.chunk,
+               "check_every": self.check_every, "set": {k: _plain(v) for k, v in self.sets.items()},
+               "axes": [a.to_json() for a in self.axes]}
+        if self.dt == "auto":
+            out["dt_max"] = self.dt_max
+        return out
+
+    @property
+    def dt_text(self) -> str:
+        return f"dt auto <= {self.dt_max:g} s" if self.dt == "auto" else f"dt <= {self.dt:g} s"
 
 
 def _plain(v):
@@ -197,7 +205,9 @@ def study_from_dict(raw: Mapping[str, Any], name: str = "study", where: str = "s
     if "horizon" in raw:
         st.horizon = _num(f"{where}: horizon", raw["horizon"])
     if "dt" in raw:
-        st.dt = _num(f"{where}: dt", raw["dt"])
+        st.dt = "auto" if raw["dt"] == "auto" else _num(f"{where}: dt", raw["dt"])
+    if "dt_max" in raw:
+        st.dt_max = _num(f"{where}: dt_max", raw["dt_max"])
     st.dtype = str(raw.get("dtype", st.dtype))
     if "chunk" in raw:
         st.chunk = _int(f"{where}: chunk", raw["chunk"])
@@ -235,7 +245,7 @@ def _int(where, v) -> int:
 
 
 def apply_overrides(st: Study, *, axes: Sequence[Axis] = (), sets: Mapping[str, Any] | None = None,
-                    reference=None, horizon=None, dt=None, chunk=None) -> Study:
+                    reference=None, horizon=None, dt=None, chunk=None, dt_max=None) -> Study:
     """Command-line options override the study file: an --axis replaces (or adds) that axis,
     a --set fixes a parameter (removing a study axis of that name)."""
     sets = dict(sets or {})
@@ -260,6 +270,8 @@ def apply_overrides(st: Study, *, axes: Sequence[Axis] = (), sets: Mapping[str, 
         st.horizon = horizon
     if dt is not None:
         st.dt = dt
+    if dt_max is not None:
+        st.dt_max = dt_max
     if chunk is not None:
         st.chunk = chunk
     return st
@@ -282,7 +294,10 @@ def check_study(st: Study) -> None:
     if st.dtype not in ("float64", "float32"):
         raise StudyError(f"dtype must be float64 or float32, got {st.dtype!r}")
     try:
-        validate_time(st.horizon, st.dt)
+        if st.dt == "auto":
+            validate_time(st.horizon, st.dt_max, "dt_max")
+        else:
+            validate_time(st.horizon, st.dt)
     except P.ParameterError as e:
         raise StudyError(str(e)) from None
     if st.chunk < 1:
@@ -375,7 +390,12 @@ class Progress:
         frac = done_work / self.total if self.total else 1.0
         width = 28
         bar = "#" * int(round(frac * width)) + "." * (width - int(round(frac * width)))
-        speed = f"{rate * self.lsu:.3g} lane-steps/s" if math.isfinite(rate) else "compiling/warming up"
+        if not math.isfinite(rate):
+            speed = "compiling/warming up"
+        elif self.lsu is None:  # dt = "auto": the work is simulated time, not a known step count
+            speed = f"{rate * self.n_cells / max(self.total, 1):.3g} cells/s"
+        else:
+            speed = f"{rate * self.lsu:.3g} lane-steps/s"
         line = (f"[{bar}] {100 * frac:5.1f}%  {note}  {speed}  elapsed {_fmt_s(now - self.t0)}"
                 f"  ETA {_fmt_s(eta)}")
         if self.tty:
@@ -414,7 +434,7 @@ def _atomic_text(path: str, text: str) -> None:
     os.replace(tmp, path)
 
 
-OUR_FILES = ("study.json", "results.nc", "chunks", "heatmaps", "README.txt")
+OUR_FILES = ("study.json", "results.nc", "chunks", "heatmaps", "README.txt", "order.npy")
 
 
 def prepare_out_dir(st: Study, out_dir: str, force: bool) -> str:
@@ -447,6 +467,29 @@ def prepare_out_dir(st: Study, out_dir: str, force: bool) -> str:
     return fp
 
 
+def cell_order(st: Study, flat, cfg, out_dir: str) -> np.ndarray:
+    """The order in which cells are packed into chunks: the grid's (C order) with a fixed ``dt``;
+    with ``dt = "auto"`` the cells sorted by their stable step at t = 0 (largest first), so that
+    a chunk, which shares one time grid, holds lanes that need about the same step.  Saved as
+    ``order.npy`` (resuming reuses it)."""
+    n = st.n_cells
+    if not cfg.auto:
+        return np.arange(n)
+    path = os.path.join(out_dir, "order.npy")
+    if os.path.exists(path):
+        order = np.load(path)
+        if order.shape == (n,):
+            return order
+    from . import runner
+
+    h0 = runner.initial_stable_step(flat, st.reference, st.dtype)
+    order = np.argsort(-np.where(np.isfinite(h0), h0, -np.inf), kind="stable")
+    tmp = path + ".tmp.npy"
+    np.save(tmp, order)
+    os.replace(tmp, path)
+    return order
+
+
 def run_study(st: Study, out_dir: str, *, force: bool = False, progress: bool = True, heatmaps: bool = True,
               stream=None, devices=None):
     """Run (or resume) a study into ``out_dir``; returns the xarray Dataset (also in results.nc).
@@ -461,16 +504,18 @@ def run_study(st: Study, out_dir: str, *, force: bool = False, progress: bool = 
 
     check_study(st)
     cfg = runner.make_config(horizon=st.horizon, dt=st.dt, reference=st.reference, dtype=st.dtype,
-                             check_every=st.check_every)
+                             check_every=st.check_every, dt_max=st.dt_max)
     flat = grid_values(st)
     reasons = invalid_reasons(st, flat)
     prepare_out_dir(st, out_dir, force)
+    order = cell_order(st, flat, cfg, out_dir)
     n, C = st.n_cells, st.chunk
     n_chunks = math.ceil(n / C)
     lanes = min(C, n)
     chunk_dir = os.path.join(out_dir, "chunks")
     todo = [c for c in range(n_chunks) if not os.path.exists(os.path.join(chunk_dir, f"chunk_{c:05d}.npz"))]
-    bar = Progress(len(todo) * cfg.n_blocks, n, lanes * cfg.block, enabled=progress, stream=stream)
+    units = 1000 if cfg.auto else cfg.n_blocks  # progress units per chunk (see runner.run_flat)
+    bar = Progress(len(todo) * units, n, None if cfg.auto else lanes * cfg.block, enabled=progress, stream=stream)
     if progress and len(todo) < n_chunks:
         print(f"resuming: {n_chunks - len(todo)} of {n_chunks} chunks already done", file=stream or sys.stderr)
     kill_after = int(os.environ.get("BLFDSC_TEST_KILL_AFTER_CHUNKS", "0"))  # test hook: a real kill -9
@@ -478,17 +523,16 @@ def run_study(st: Study, out_dir: str, *, force: bool = False, progress: bool = 
         lo, hi = c * C, min(n, (c + 1) * C)
         idx = np.arange(lo, lo + lanes)
         idx[idx >= hi] = lo  # pad the last chunk with copies of its first cell (results discarded)
-        chunk_vals = {k: v[idx] for k, v in flat.items()}
+        chunk_vals = {k: v[order[idx]] for k, v in flat.items()}
 
-        def report(done_blocks, total_blocks, j=j, c=c):
-            bar.update(j * cfg.n_blocks + done_blocks,
-                       note=f"chunk {c + 1}/{n_chunks} ({hi - lo} cells)")
+        def report(done_units, total_units, j=j, c=c):
+            bar.update(j * units + done_units, note=f"chunk {c + 1}/{n_chunks} ({hi - lo} cells)")
 
         out, _ = runner.run_flat(chunk_vals, cfg, progress=report, devices=devs)
         _atomic_npz(os.path.join(chunk_dir, f"chunk_{c:05d}.npz"), {k: v[: hi - lo] for k, v in out.items()})
         if kill_after and j + 1 >= kill_after:
             os.kill(os.getpid(), 9)
-    ds = assemble(st, out_dir, flat, reasons, cfg, devs)
+    ds = assemble(st, out_dir, flat, reasons, cfg, devs, order)
     if heatmaps:
         from . import heatmaps as H
 
@@ -514,12 +558,15 @@ METRIC_INFO = {
     "filter_error": ("sup |eta_tilde| (20)", "rad"), "eq19_residual": ("tau2 - alpha_tau tau1 - 1 (19)", "s"),
     "rk4_excess": ("max RK4 over-amplification of a linearised mode", "1"),
     "rk4_stiffness_ratio": ("max dt rho(df/dx) / 2.785", "1"),
+    "n_steps": ("RK4 steps taken", "1"), "min_dt": ("smallest RK4 step taken", "s"),
+    "t_end": ("time the run ended (the horizon)", "s"),
+    "stalled": ("dt auto: needed a step below dt_max/1000 (numerically unresolved)", "1"),
     "ub_tau1_term": ("(tau1 eps1)^2, first ultimate-bound term of (53)", "rad^2/s^2"),
     "ub_tau2_term": ("(tau2 eps2)^2, second ultimate-bound term of (53)", "rad^2/s^2"),
 }
 
 
-def assemble(st: Study, out_dir: str, flat, reasons, cfg, devices=None):
+def assemble(st: Study, out_dir: str, flat, reasons, cfg, devices=None, order=None):
     """Concatenate the chunk files into the labeled Dataset and write results.nc atomically."""
     import jax
     import xarray as xr
@@ -534,6 +581,10 @@ def assemble(st: Study, out_dir: str, flat, reasons, cfg, devices=None):
         with np.load(os.path.join(out_dir, "chunks", f"chunk_{c:05d}.npz")) as z:
             parts.append({k: z[k] for k in z.files})
     data = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+    if order is not None:  # chunk rows are cells in packing order: back to grid order
+        inv = np.empty_like(order)
+        inv[order] = np.arange(len(order))
+        data = {k: v[inv] for k, v in data.items()}
     shape = st.shape
     dims = [a.name for a in st.axes]
     valid = reasons == ""
@@ -569,8 +620,10 @@ def assemble(st: Study, out_dir: str, flat, reasons, cfg, devices=None):
         "title": st.title or st.name, "study_name": st.name, "description": st.description,
         "study": json.dumps(st.config_json(), sort_keys=True), "package": "blfdsc_jax", "package_version": __version__,
         "jax_version": jax.__version__, "numpy_version": np.__version__, "preset": st.preset,
-        "reference": st.reference, "horizon": float(cfg.horizon), "dt_requested": float(st.dt),
-        "dt": float(cfg.step), "n_steps": int(cfg.n_steps), "dtype": cfg.dtype, "check_every": int(cfg.block),
+        "reference": st.reference, "horizon": float(cfg.horizon), "dt_requested": str(st.dt) if cfg.auto else float(st.dt),
+        "dt": "auto" if cfg.auto else float(cfg.step), "dt_max": float(cfg.dt_max) if cfg.auto else float(cfg.step),
+        "n_steps": int(np.max(data["n_steps"])) if cfg.auto else int(cfg.n_steps), "dtype": cfg.dtype,
+        "check_every": int(cfg.block),
         "device": f"{dev.platform}:{getattr(dev, 'device_kind', '')} x{len(devices)}",
         "certificate_tol": CERTIFICATE_TOL, "status_codes": " ".join(STATUS),
         "state_names": " ".join(STATE_NAMES),

@@ -7,6 +7,8 @@ is ~1e-9, so 1e-6 in position leaves a margin of ~50 over both errors together w
 for any modelling difference (a wrong sign or term moves the 10 s position by centimetres to metres).
 """
 
+import functools
+
 import numpy as np
 import pytest
 
@@ -20,13 +22,22 @@ CASES = {
 }
 
 
-@pytest.mark.parametrize("case", list(CASES))
-def test_final_state_matches_independent_reference(case):
+@functools.lru_cache(maxsize=None)
+def _reference_final(case):
     params, reference, horizon = CASES[case]
-    r = ref.reference_rollout(params, reference, horizon, t_eval=np.array([0.0, horizon]), method="LSODA",
-                              rtol=1e-10, atol=1e-10)
+    return ref.reference_rollout(params, reference, horizon, t_eval=np.array([0.0, horizon]), method="LSODA",
+                                 rtol=1e-10, atol=1e-10)
+
+
+@pytest.mark.parametrize("dt", [2.5e-5, "auto"])
+@pytest.mark.parametrize("case", list(CASES))
+def test_final_state_matches_independent_reference(case, dt):
+    """Both the fixed step and dt = "auto" (steps up to 2.5e-4 s; its RK4 error on the paper case is
+    ~1e-10 m against the fixed step's, measured) are held to the same 1e-6."""
+    params, reference, horizon = CASES[case]
+    r = _reference_final(case)
     assert r["success"] and r["status"] == "ok"
-    j = bj.rollout(params, preset="paper", reference=reference, horizon=horizon, dt=2.5e-5)
+    j = bj.rollout(params, preset="paper", reference=reference, horizon=horizon, dt=dt)
     assert bool(j["numerically_resolved"])
     np.testing.assert_allclose(j["final_zeta"], r["zeta"][-1], rtol=0, atol=1e-6)
     np.testing.assert_allclose(j["final_zeta_dot"], r["zeta_dot"][-1], rtol=0, atol=1e-5)
