@@ -363,6 +363,39 @@ def worker_rollout_api(a):
           "all_finite": bool(np.all(np.isfinite(r2["final_zeta"])))})
 
 
+def worker_paper(a):
+    """R.rollout end to end with a step mode and device count (the 'both cores, fewer steps' rows).
+
+    Lanes: the 8 accuracy lanes (k_ζ = linspace(4, 12, 8)) tiled to B.  The first call compiles,
+    the second is timed.
+    """
+    from blfdsc_jax.devices import use_cpu_devices
+
+    use_cpu_devices(a.devices)
+    import numpy as np
+
+    import blfdsc_jax as bj
+
+    ks = np.tile(np.linspace(KZ_RANGE[0], KZ_RANGE[1], 8), max(1, a.B // 8))
+    kw = {"dt": "auto"} if a.dt == "auto" else {"dt": DT}
+    t0 = time.perf_counter()
+    bj.rollout({"k_zeta": ks}, preset="paper", horizon=a.horizon, devices=a.devices, **kw)
+    first = time.perf_counter() - t0
+    m = CpuMeter().start()
+    t0 = time.perf_counter()
+    r = bj.rollout({"k_zeta": ks}, preset="paper", horizon=a.horizon, devices=a.devices, **kw)
+    wall = time.perf_counter() - t0
+    meter = m.stop()
+    n = int(np.max(r["n_steps"]))
+    emit({"kind": "paper", "B": len(ks), "devices": a.devices, "dt": a.dt, "horizon": a.horizon,
+          "first_call_s": first, "run_s": wall, "n_steps": n, "min_dt": float(np.min(r["min_dt"])),
+          "lane_steps_per_s": len(ks) * n / wall, "s_per_lane": wall / len(ks),
+          "s_per_10s_rollout": wall / len(ks) * (T_FULL / a.horizon),
+          "resolved": bool(np.all(r["numerically_resolved"])), "status": np.bincount(r["status"], minlength=6).tolist(),
+          "final_zeta": r["final_zeta"][:8].tolist(), "foreign_cpu_frac": meter["foreign_cpu_frac"],
+          "pkg_fingerprint": pkg_fingerprint()})
+
+
 def worker_ceiling(a):
     """RHS ceiling: a fori_loop of vmapped vector-field evaluations, x <- x + eps f(t_k, x)."""
     if a.pin_cores:
@@ -413,12 +446,19 @@ def worker_ceiling(a):
           "finite": ok, "hlo": hlo_stats(c.as_text()) if a.hlo else None})
 
 
-WORKERS = {"rollout": worker_rollout, "rollout_api": worker_rollout_api, "ceiling": worker_ceiling}
+WORKERS = {"rollout": worker_rollout, "rollout_api": worker_rollout_api, "ceiling": worker_ceiling,
+           "paper": worker_paper}
 
 
-def run_worker(kind, timeout=900, **kw):
-    """Run one worker subprocess; returns its result dict (or {"error": ...})."""
+def run_worker(kind, timeout=900, host_devices=1, **kw):
+    """Run one worker subprocess; returns its result dict (or {"error": ...}).
+
+    ``host_devices``: XLA CPU devices of the worker (the suite pins 1 by default).
+    """
     cmd = [sys.executable, os.path.abspath(__file__), "--worker", kind]
+    env = dict(os.environ)
+    env["XLA_FLAGS"] = env.get("XLA_FLAGS", "").replace("--xla_force_host_platform_device_count=1",
+                                                        f"--xla_force_host_platform_device_count={host_devices}")
     for k, v in kw.items():
         if isinstance(v, bool):
             if v:
@@ -427,7 +467,7 @@ def run_worker(kind, timeout=900, **kw):
             cmd += ["--" + k.replace("_", "-"), str(v)]
     t0 = time.perf_counter()
     try:
-        cp = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, cwd=REPO)
+        cp = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, cwd=REPO, env=env)
     except subprocess.TimeoutExpired:
         return {"error": f"timeout after {timeout}s", "cmd": " ".join(cmd)}
     wall = time.perf_counter() - t0
@@ -919,6 +959,7 @@ def make_plan(quick):
             "tol_ladder": {"LSODA": [1e-6, 1e-10], "Radau": [1e-6, 1e-8], "Tsit5": [1e-4, 1e-8]},
             "bare_runs": [(8, 400)], "breakdown_B": 8, "breakdown_evals": 50, "one_check": False,
             "plateau": [8], "compare_B": 8,
+            "modes": [("fixed", 1, 8, 0.01), ("fixed", 2, 8, 0.01), ("auto", 2, 8, 0.05)],
         }
     steps = {1: 20000, 8: N_FULL, 64: 10000, 512: 4000, 2048: 2000, 8192: 1000, 65536: 600}
     return {
@@ -934,6 +975,9 @@ def make_plan(quick):
                        "Tsit5": [1e-4, 1e-6, 1e-8, 1e-10]},
         "bare_runs": [(1, 20000), (2048, 2000), (8192, 1000)], "breakdown_B": 2048, "breakdown_evals": 200,
         "plateau": [2048, 8192, 65536], "compare_B": 8192,
+        # fixed-step rows run 1 s and are projected to 10 s (constant cost per step); dt = auto runs the
+        # full 10 s (its steps follow the trajectory's stiffness)
+        "modes": [("fixed", 1, 512, 1.0), ("fixed", 2, 512, 1.0), ("auto", 1, 512, T_FULL), ("auto", 2, 512, T_FULL)],
     }
 
 
@@ -984,6 +1028,24 @@ def build_report(R):
                  f"10 × the reference's self-consistency); matched (float32) means err ≤ err of the project's float32 rollout "
                  f"= {fmt(acc['targets']['float32'])} m.")
     L.append("")
+
+    # ---- table 0: both cores, fewer steps
+    ms = R.get("summary", {}).get("modes") or []
+    if ms:
+        L.append("## 0. Both cores and fewer steps: `bj.rollout` end to end (compile excluded)\n")
+        L.append("Paper case, float64, lanes = the 8 accuracy lanes tiled; `devices` = XLA host devices the lanes are "
+                 "split over (`shard_map`); fixed-dt rows run 1 s and are projected to 10 s (constant cost per step), "
+                 "`auto` rows run the whole 10 s. × scipy = scipy LSODA at matched float64 accuracy, per rollout, on "
+                 "2 cores (2 processes assumed ideal) ÷ ours.\n")
+        L.append("| dt | devices | batch | steps per 10 s | lane-steps/s | ms per 10-s rollout | × fixed, 1 device | "
+                 "× scipy LSODA | err (m) | resolved | contention |")
+        L.append("|---|---:|---:|---:|---:|---:|---:|---:|---:|---|---:|")
+        for m in ms:
+            L.append(f"| {m['dt']} | {m['devices']} | {m['B']} | {m['steps_per_10s']:,.0f} | {fmt(m['lane_steps_per_s'])} | "
+                     f"{fmt(m['s_per_10s_rollout'] * 1e3)} | {fmt(m['x_fixed_1dev'], '.2f')} | "
+                     f"{fmt(m['x_scipy_lsoda_2cores'], '.3g')} | {fmt(m['err'])} | {m['resolved']} | "
+                     f"{pct(m['foreign_cpu_frac'])} |")
+        L.append("")
 
     # ---- table 1: project sweep
     L.append("## 1. The project's rollout (compiled `advance`, compile excluded)\n")
@@ -1114,9 +1176,35 @@ def summarize(R):
         if c:
             eff[f"{r['dtype']}@{r['B']}"] = 4 * r["lane_steps_per_s"] / c["rhs_lane_evals_per_s"]
     S["integrator_efficiency"] = eff
+    S["modes"] = modes_summary(R)
     R["summary"] = S
     R["comparison"] = comparison_rows(R, by)
     S["where_time_goes"] = where_time_goes(R, by)
+
+
+def scipy_matched_s_per_rollout(R):
+    """scipy LSODA at matched float64 accuracy: wall s per 10-s rollout on one core (None if not run)."""
+    sp = R["peers"].get("scipy") or {}
+    d = sp.get("methods", {}).get("LSODA")
+    if not d:
+        return None
+    return d["matched_float64"]["entry"]["wall_s_per_lane"] * (T_FULL / sp["T"])
+
+
+def modes_summary(R):
+    rows = [r for r in R.get("modes", []) if "error" not in r]
+    base = next((r for r in rows if r["dt"] == "fixed" and r["devices"] == 1), None)
+    sci = scipy_matched_s_per_rollout(R)
+    out = []
+    for r in rows:
+        out.append({"dt": r["dt"], "devices": r["devices"], "B": r["B"], "horizon": r["horizon"],
+                    "steps_per_10s": r["n_steps"] * T_FULL / r["horizon"], "lane_steps_per_s": r["lane_steps_per_s"],
+                    "s_per_10s_rollout": r["s_per_10s_rollout"],
+                    "x_fixed_1dev": base["s_per_10s_rollout"] / r["s_per_10s_rollout"] if base else None,
+                    # scipy on 2 cores = 2 processes, assumed ideal
+                    "x_scipy_lsoda_2cores": (sci / 2) / r["s_per_10s_rollout"] if sci else None,
+                    "err": r.get("err"), "resolved": r["resolved"], "foreign_cpu_frac": r.get("foreign_cpu_frac")})
+    return out
 
 
 def comparison_rows(R, by):
@@ -1422,6 +1510,16 @@ def driver(args):
         else:
             R["skipped"].append("high-level R.rollout end-to-end run: skipped in quick mode")
 
+    # 1b. both cores (two host devices) and fewer steps (dt = auto), through R.rollout
+    with section("modes"):
+        R["modes"] = []
+        for dt_mode, ndev, B, horizon in plan.get("modes", []):
+            r = run_worker("paper", host_devices=ndev, devices=ndev, dt=dt_mode, B=B, horizon=horizon, timeout=1500)
+            R["modes"].append(r)
+            log(f"  {dt_mode} dt, {ndev} device(s), B={B}, {horizon:g} s: "
+                + (r["error"] if "error" in r else f"{r['n_steps']} steps, {r['run_s']:.3g} s, "
+                   f"{r['s_per_10s_rollout'] * 1e3:.3g} ms per 10-s rollout, resolved {r['resolved']}"))
+
     # 2. the bare ceiling (subprocesses too)
     with section("ceiling"):
         R["ceiling"] = []
@@ -1450,6 +1548,9 @@ def driver(args):
             if "error" not in r and r["B"] == plan["acc_lanes"] and "final_zeta" in r:
                 proj[r["dtype"]] = {"err": err_vs_ref(np, r["final_zeta"], zref), "steps": r["steps"]}
         R["accuracy"]["project"] = proj
+        for r in R.get("modes", []):
+            if "error" not in r and abs(r["horizon"] - ref["T"]) < 1e-12:
+                r["err"] = err_vs_ref(np, r["final_zeta"], zref)
         e64 = proj.get("float64", {}).get("err", 0.0)
         e32 = proj.get("float32", {}).get("err", float("nan"))
         R["accuracy"]["targets"] = {"float64": max(e64, 10 * ref["self_consistency_dt2_vs_dt4"]), "float32": e32}
@@ -1491,7 +1592,8 @@ def driver(args):
     R["wall_s"] = time.perf_counter() - t_suite
     R["pkg_fingerprint_end"] = pkg_fingerprint()
     seen = {R["pkg_fingerprint_driver_import"]}  # the code each measuring process imported
-    for x in R["rollout"] + R["ceiling"] + [R.get("steps_check") or {}, R.get("cert_check") or {}, R.get("api") or {}]:
+    for x in R["rollout"] + R["ceiling"] + R.get("modes", []) + [R.get("steps_check") or {}, R.get("cert_check") or {},
+                                                               R.get("api") or {}]:
         if x.get("pkg_fingerprint"):
             seen.add(x["pkg_fingerprint"])
     R["pkg_changed_during_run"] = len(seen) > 1
@@ -1545,6 +1647,9 @@ def main(argv=None):
     ap.add_argument("--final", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--hlo", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--pin-cores", default=None, help=argparse.SUPPRESS)
+    ap.add_argument("--devices", type=int, default=1, help=argparse.SUPPRESS)
+    ap.add_argument("--dt", default="fixed", help=argparse.SUPPRESS)
+    ap.add_argument("--horizon", type=float, default=1.0, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     ensure_pinned(_parse_cores(args.cores))
     if args.worker:

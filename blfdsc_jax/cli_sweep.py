@@ -27,6 +27,9 @@ def add_commands(sub):
     s.add_argument("--chunk", default=None, metavar="N", help="lanes per compiled call (default 1024)")
     s.add_argument("--devices", default="auto", metavar="N|auto",
                    help="devices to split each chunk over (default auto: every GPU, or one CPU device per core)")
+    s.add_argument("--distributed", action="store_true",
+                   help="call jax.distributed.initialize() first: every process of the job runs its share of the "
+                        "chunks into the shared --out (README, Scaling out)")
     s.add_argument("--force", action="store_true", help="overwrite an output directory holding another study")
     s.add_argument("--quiet", action="store_true", help="no progress bar")
 
@@ -69,6 +72,10 @@ def setup_devices(args):
 
     want = parse_devices(args.devices)
     use_cpu_devices(want)
+    if getattr(args, "distributed", False):
+        import jax
+
+        jax.distributed.initialize()  # cluster settings from the environment (SLURM, ...) or JAX_* variables
     return None if want == "auto" else want
 
 

@@ -417,7 +417,7 @@ def _fmt_s(s: float) -> str:
 # ----------------------------------------------------------------------------- running
 
 def _atomic_npz(path: str, arrays: Mapping[str, np.ndarray]) -> None:
-    tmp = path + ".tmp"
+    tmp = f"{path}.tmp{os.getpid()}"  # per process: several may share the directory (jax.distributed)
     with open(tmp, "wb") as fh:
         np.savez(fh, **arrays)
         fh.flush()
@@ -426,7 +426,7 @@ def _atomic_npz(path: str, arrays: Mapping[str, np.ndarray]) -> None:
 
 
 def _atomic_text(path: str, text: str) -> None:
-    tmp = path + ".tmp"
+    tmp = f"{path}.tmp{os.getpid()}"
     with open(tmp, "w") as fh:
         fh.write(text)
         fh.flush()
@@ -484,21 +484,33 @@ def cell_order(st: Study, flat, cfg, out_dir: str) -> np.ndarray:
 
     h0 = runner.initial_stable_step(flat, st.reference, st.dtype)
     order = np.argsort(-np.where(np.isfinite(h0), h0, -np.inf), kind="stable")
-    tmp = path + ".tmp.npy"
+    tmp = f"{path}.tmp{os.getpid()}.npy"
     np.save(tmp, order)
     os.replace(tmp, path)
     return order
 
 
 def run_study(st: Study, out_dir: str, *, force: bool = False, progress: bool = True, heatmaps: bool = True,
-              stream=None, devices=None):
+              stream=None, devices=None, process_index: int | None = None, process_count: int | None = None,
+              wait_timeout_s: float | None = None):
     """Run (or resume) a study into ``out_dir``; returns the xarray Dataset (also in results.nc).
 
     Each chunk's lanes are split over ``devices`` (default: every local device, see
-    :func:`blfdsc_jax.runner.run_flat`).
+    :func:`blfdsc_jax.runner.run_flat`).  With several JAX processes (``jax.distributed``; or
+    ``process_index``/``process_count`` given) sharing ``out_dir`` on one filesystem, process i
+    runs the chunks c with c mod count = i, then waits (at most ``wait_timeout_s``, default for
+    ever) for the others' chunk files; process 0 writes results.nc and the heatmaps, the others
+    return the same dataset without writing.
     """
+    import jax
+
     from . import runner
     from .devices import lane_devices
+
+    pi = jax.process_index() if process_index is None else int(process_index)
+    pc = jax.process_count() if process_count is None else int(process_count)
+    if not 0 <= pi < pc:
+        raise StudyError(f"process_index must be in [0, {pc}), got {pi}")
 
     devs = tuple(devices) if devices is not None and not isinstance(devices, int) else lane_devices(devices)
 
@@ -513,7 +525,10 @@ def run_study(st: Study, out_dir: str, *, force: bool = False, progress: bool = 
     n_chunks = math.ceil(n / C)
     lanes = min(C, n)
     chunk_dir = os.path.join(out_dir, "chunks")
-    todo = [c for c in range(n_chunks) if not os.path.exists(os.path.join(chunk_dir, f"chunk_{c:05d}.npz"))]
+    def chunk_path(c):
+        return os.path.join(chunk_dir, f"chunk_{c:05d}.npz")
+
+    todo = [c for c in range(n_chunks) if not os.path.exists(chunk_path(c)) and c % pc == pi]
     units = 1000 if cfg.auto else cfg.n_blocks  # progress units per chunk (see runner.run_flat)
     bar = Progress(len(todo) * units, n, None if cfg.auto else lanes * cfg.block, enabled=progress, stream=stream)
     if progress and len(todo) < n_chunks:
@@ -532,8 +547,10 @@ def run_study(st: Study, out_dir: str, *, force: bool = False, progress: bool = 
         _atomic_npz(os.path.join(chunk_dir, f"chunk_{c:05d}.npz"), {k: v[: hi - lo] for k, v in out.items()})
         if kill_after and j + 1 >= kill_after:
             os.kill(os.getpid(), 9)
-    ds = assemble(st, out_dir, flat, reasons, cfg, devs, order)
-    if heatmaps:
+    if pc > 1:
+        _wait_for_chunks([chunk_path(c) for c in range(n_chunks)], wait_timeout_s, progress, stream)
+    ds = assemble(st, out_dir, flat, reasons, cfg, devs, order, write=pi == 0)
+    if heatmaps and pi == 0:
         from . import heatmaps as H
 
         H.study_heatmaps(ds, os.path.join(out_dir, "heatmaps"), st)
@@ -566,7 +583,24 @@ METRIC_INFO = {
 }
 
 
-def assemble(st: Study, out_dir: str, flat, reasons, cfg, devices=None, order=None):
+def _wait_for_chunks(paths, timeout_s, progress, stream):
+    """Block until every chunk file exists (other processes of a distributed sweep write them)."""
+    t0 = time.perf_counter()
+    said = False
+    while True:
+        missing = [p for p in paths if not os.path.exists(p)]
+        if not missing:
+            return
+        if timeout_s is not None and time.perf_counter() - t0 > timeout_s:
+            raise StudyError(f"{len(missing)} chunk(s) from other processes did not appear within {timeout_s:g} s "
+                             f"(first: {missing[0]})")
+        if progress and not said:
+            print(f"waiting for {len(missing)} chunk(s) from the other processes", file=stream or sys.stderr)
+            said = True
+        time.sleep(0.5)
+
+
+def assemble(st: Study, out_dir: str, flat, reasons, cfg, devices=None, order=None, write: bool = True):
     """Concatenate the chunk files into the labeled Dataset and write results.nc atomically."""
     import jax
     import xarray as xr
@@ -630,9 +664,10 @@ def assemble(st: Study, out_dir: str, flat, reasons, cfg, devices=None, order=No
         "fixed_parameters": json.dumps({k: np.asarray(v).tolist() for k, v in
                                         P.resolve(st.sets, preset=st.preset).items() if k not in dims}),
     }
-    tmp = os.path.join(out_dir, "results.nc.tmp")
-    ds.to_netcdf(tmp, engine="scipy", format="NETCDF3_64BIT")
-    os.replace(tmp, os.path.join(out_dir, "results.nc"))
+    if write:
+        tmp = os.path.join(out_dir, f"results.nc.tmp{os.getpid()}")
+        ds.to_netcdf(tmp, engine="scipy", format="NETCDF3_64BIT")
+        os.replace(tmp, os.path.join(out_dir, "results.nc"))
     return ds
 
 

@@ -93,3 +93,12 @@ def test_ceiling_accuracy_and_peers(quick):
     rows = data["comparison"]
     assert rows and all("x_peak" in r for r in rows)
     assert "error" not in data["breakdown"], data["breakdown"]
+
+
+def test_both_cores_and_dt_auto_rows(quick):
+    _, data, cp = quick
+    modes = data["summary"]["modes"]
+    assert {(m["dt"], m["devices"]) for m in modes} == {("fixed", 1), ("fixed", 2), ("auto", 2)}
+    for m in modes:
+        assert _positive(m["lane_steps_per_s"]) and _positive(m["s_per_10s_rollout"]) and m["resolved"], m
+    assert "## 0. Both cores and fewer steps" in cp.stdout

@@ -81,3 +81,42 @@ def test_cli_rejects_a_bad_device_count(capsys):
     assert err == ["blfdsc: error: devices must be a positive integer or 'auto', got 'two'"]
     assert main(["sweep", "--axis", "k_zeta=4,6", "--horizon", "0.01", "--devices", "4", "--quiet"]) == 2
     assert "cannot switch to 4" in capsys.readouterr().err
+
+
+TWO_PROCESS_SCRIPT = """
+import sys
+from blfdsc_jax.devices import use_cpu_devices
+use_cpu_devices(1)
+from blfdsc_jax import sweep as S
+st = S.Study(name="mp")
+st.axes = [S.parse_axis("k_zeta", "4:10:3"), S.parse_axis("theta0", "0,0.5")]
+st.horizon, st.chunk = 0.05, 2
+ds = S.run_study(st, sys.argv[1], progress=False, process_index=int(sys.argv[2]), process_count=2, wait_timeout_s=240)
+print("CELLS", int(ds.sizes["k_zeta"] * ds.sizes["theta0"]))
+"""
+
+
+def test_two_processes_share_a_sweep_like_jax_distributed(tmp_path):
+    """Process i of 2 runs chunks c with c mod 2 = i into one directory; process 0 writes results.nc."""
+    import os
+    import subprocess
+    import sys
+
+    from blfdsc_jax import sweep as S
+
+    out = tmp_path / "mp"
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    procs = [subprocess.Popen([sys.executable, "-c", TWO_PROCESS_SCRIPT, str(out), str(i)], env=env,
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for i in (0, 1)]
+    outs = [p.communicate(timeout=300) for p in procs]
+    for p, (so, se) in zip(procs, outs):
+        assert p.returncode == 0, se[-3000:]
+        assert "CELLS 6" in so
+    assert sorted(os.listdir(out / "chunks")) == ["chunk_00000.npz", "chunk_00001.npz", "chunk_00002.npz"]
+    st = S.Study(name="mp")
+    st.axes = [S.parse_axis("k_zeta", "4:10:3"), S.parse_axis("theta0", "0,0.5")]
+    st.horizon, st.chunk = 0.05, 2
+    one = S.run_study(st, str(tmp_path / "single"), progress=False, heatmaps=False, devices=1)
+    two = S.load_results(str(out / "results.nc"))
+    for k in ("final_zeta", "max_abs_e_theta", "status", "rk4_excess"):
+        np.testing.assert_allclose(two[k].values, one[k].values, rtol=RTOL, atol=ATOL, err_msg=k)
