@@ -459,6 +459,8 @@ def run_worker(kind, timeout=900, host_devices=1, **kw):
     env = dict(os.environ)
     env["XLA_FLAGS"] = env.get("XLA_FLAGS", "").replace("--xla_force_host_platform_device_count=1",
                                                         f"--xla_force_host_platform_device_count={host_devices}")
+    if host_devices > 1:  # one core per device: OpenBLAS threads inside a device's LAPACK call oversubscribe
+        env["OPENBLAS_NUM_THREADS"] = "1"
     for k, v in kw.items():
         if isinstance(v, bool):
             if v:

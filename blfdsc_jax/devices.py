@@ -14,6 +14,7 @@ runs its own share of a sweep's chunks on its own local devices (README, "Scalin
 from __future__ import annotations
 
 import os
+import sys
 
 import jax
 
@@ -35,7 +36,8 @@ def use_cpu_devices(n="auto") -> int:
     Must run before the first JAX computation of the process (JAX fixes its devices then).  With
     ``"auto"`` it is a no-op when that moment has passed, or when ``XLA_FLAGS`` already sets
     ``--xla_force_host_platform_device_count``; an explicit ``n`` that cannot be honoured raises
-    :class:`ParameterError`, as does a bad ``n``.
+    :class:`ParameterError`, as does a bad ``n``.  With ``n > 1`` it also sets
+    ``OPENBLAS_NUM_THREADS=1`` unless the variable is set (each device is one core already).
     """
     auto = n == "auto"
     if auto:
@@ -44,6 +46,11 @@ def use_cpu_devices(n="auto") -> int:
         n = cpu_cores()
     if isinstance(n, bool) or not isinstance(n, int) or n < 1:
         raise ParameterError(f"devices must be a positive integer or 'auto', got {n!r}")
+    if n > 1 and "OPENBLAS_NUM_THREADS" not in os.environ and "scipy.linalg" not in sys.modules:
+        # The certificate's LAPACK calls (jaxlib -> scipy's OpenBLAS, loaded at the first one) run
+        # inside each device's thread: letting OpenBLAS add its own threads oversubscribes the cores
+        # (10-s paper case, 512 lanes, dt auto, 2 devices: 41 s with 2 OpenBLAS threads, 27.7 s with 1).
+        os.environ["OPENBLAS_NUM_THREADS"] = "1"
     try:
         jax.config.update("jax_num_cpu_devices", n)
     except RuntimeError as e:  # backends already initialised
