@@ -124,12 +124,9 @@ def cmd_simulate(args) -> int:
     horizon = parse_time("horizon", args.horizon, R.DEFAULT_HORIZON)
     dt = "auto" if args.dt == "auto" else parse_time("dt", args.dt, R.DEFAULT_DT)
     dt_max = parse_time("dt_max", args.dt_max, R.DEFAULT_DT_MAX)
-    if dt == "auto":
-        R.validate_time(horizon, dt_max, "dt_max")
-        if args.plot is not None:
-            raise UsageError("--plot needs a fixed --dt (dt auto's sample times differ per lane)")
-    else:
-        R.validate_time(horizon, dt)
+    R.validate_time(horizon, dt, dt_max)
+    if dt == "auto" and args.plot is not None:
+        raise UsageError("--plot needs a fixed --dt (dt auto's sample times differ per lane)")
     ref = args.reference or "involute"
     from .references import get_reference
 

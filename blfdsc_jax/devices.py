@@ -62,8 +62,11 @@ def use_cpu_devices(n="auto") -> int:
     return n
 
 
-def lane_devices(n: int | None = None) -> tuple:
-    """The first ``n`` (default: all) local devices of the default backend."""
+def lane_devices(n=None) -> tuple:
+    """The devices to split lanes over: ``n`` itself when it is a sequence of devices, else the
+    first ``n`` (default: all) local devices of the default backend."""
+    if n is not None and not isinstance(n, int):
+        return tuple(n)
     devs = tuple(jax.local_devices())
     if n is None:
         return devs

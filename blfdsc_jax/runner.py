@@ -68,10 +68,7 @@ class SimConfig:
     safety: float = AUTO_SAFETY  # "auto" only
 
     def __post_init__(self):
-        if self.auto:
-            validate_time(self.horizon, self.dt_max, "dt_max")
-        else:
-            validate_time(self.horizon, self.dt)
+        validate_time(self.horizon, self.dt, self.dt_max)
         if int(self.check_every) < 1:
             raise P.ParameterError(f"check_every must be a positive integer, got {self.check_every!r}")
         if self.dtype not in ("float64", "float32"):
@@ -119,9 +116,11 @@ class SimConfig:
             raise AttributeError(f"SimConfig.{what} is per lane with dt = 'auto' (see the n_steps metric)")
 
 
-def validate_time(horizon, dt, dt_name="dt"):
-    if dt_name == "dt" and dt == "auto":
-        dt, dt_name = DEFAULT_DT_MAX, "dt_max"
+def validate_time(horizon, dt, dt_max=DEFAULT_DT_MAX):
+    """The time rules: horizon > 0; a fixed dt in (0, horizon]; with dt = "auto", dt_max in (0, horizon]."""
+    dt_name = "dt"
+    if isinstance(dt, str) and dt == "auto":
+        dt, dt_name = dt_max, "dt_max"
     for name, v in (("horizon", horizon), (dt_name, dt)):
         if isinstance(v, bool) or not isinstance(v, (int, float, np.floating, np.integer)):
             raise P.ParameterError(f"{name} must be a number" + (" or 'auto'" if name == "dt" else "")
@@ -237,9 +236,8 @@ def _lane_functions(cfg: SimConfig):
         return k.astype(dtype) * jnp.asarray(dt, dtype)  # from the step index, never accumulated
 
     def init(p: P.Params) -> Carry:
-        f = lambda t, x: closed_loop.vector_field(t, x, p, ref)  # noqa: E731
         x0, k1, acc = _initial(p, cfg, t_avg_from)
-        acc = metrics.stability_check(acc, f, jnp.asarray(0.0, dtype), x0, jnp.asarray(dt, dtype))
+        acc = metrics.stability_check(acc, _field(p, ref), jnp.asarray(0.0, dtype), x0, jnp.asarray(dt, dtype))
         traj = None
         if cfg.record:
             traj = jax.tree_util.tree_map(lambda a: jnp.zeros((cfg.n_blocks + 1,) + a.shape, a.dtype).at[0].set(a),
@@ -248,7 +246,7 @@ def _lane_functions(cfg: SimConfig):
 
     def advance(carry: Carry, p: P.Params, b_start, b_stop) -> Carry:
         """Blocks [b_start, b_stop) of B RK4 steps each; traced bounds, so one compile serves all."""
-        f = lambda t, x: closed_loop.vector_field(t, x, p, ref)  # noqa: E731
+        f = _field(p, ref)
         f_obs = _f_obs(p, ref)
 
         def step(c, k):
@@ -273,6 +271,11 @@ def _lane_functions(cfg: SimConfig):
         return _finalize(carry.acc, closed_loop.as_arrays(carry.x), p, cfg), carry.traj
 
     return init, advance, finalize
+
+
+def _field(p, ref):
+    """ẋ = f(t, x) of one lane."""
+    return lambda t, x: closed_loop.vector_field(t, x, p, ref)
 
 
 def _f_obs(p, ref):
@@ -326,19 +329,15 @@ def _batch_functions_auto(cfg: SimConfig):
     t_avg_from = 0.75 * T
     c = lambda v: jnp.asarray(v, dtype)  # noqa: E731
 
-    def field(p):
-        return lambda t, x: closed_loop.vector_field(t, x, p, ref)
+    certify = jax.vmap(metrics.certify, in_axes=(0, 0, 0, None))  # every lane's spectrum, one step
 
     def lane_init(p):
         x0, k1, acc = _initial(p, cfg, t_avg_from)
-        lam, ok = metrics.spectrum(acc, field(p), c(0.0), x0)
+        lam, ok = metrics.spectrum(acc, _field(p, ref), c(0.0), x0)
         return x0, k1, acc, lam, ok
 
-    def lane_certify(acc, lam, ok, h):
-        return metrics.certify(acc, lam, ok, h)
-
     def lane_step(x, k1, acc, p, t, h, t1):
-        x1 = rk4_step(field(p), t, x, h, k1)
+        x1 = rk4_step(_field(p, ref), t, x, h, k1)
         k1n, obs = _f_obs(p, ref)(t1, x1)
         return x1, k1n, metrics.update(acc, obs, t1, t_avg_from, p.gains.k_theta, weight=h)
 
@@ -360,7 +359,7 @@ def _batch_functions_auto(cfg: SimConfig):
                           h_min=jnp.full((1,), jnp.inf, dtype), h_stab=h_stab, c2_ref=_cos2_theta(x0),
                           t_stall=jnp.full_like(h_stab, jnp.inf))
         h0, _ = plan(ctl, acc, x0)
-        acc = jax.vmap(lane_certify, in_axes=(0, 0, 0, None))(acc, lam, ok, h0)  # the first step
+        acc = certify(acc, lam, ok, h0)  # the first step
         return Carry(x0, k1, acc, None, ctl)
 
     def advance(carry: Carry, p: P.Params, b_start, b_stop) -> Carry:
@@ -388,13 +387,12 @@ def _batch_functions_auto(cfg: SimConfig):
             (x, k1, acc, ctl), _ = jax.lax.scan(step, (cr.x, cr.k1, cr.acc, cr.ctl), None, length=B,
                                                 unroll=min(cfg.unroll, B))
             moved = ctl.n[0] > n0
-            lam, ok = jax.vmap(lambda a, p, xx: metrics.spectrum(a, field(p), ctl.t[0], xx))(acc, p, x)
+            lam, ok = jax.vmap(lambda a, p, xx: metrics.spectrum(a, _field(p, ref), ctl.t[0], xx))(acc, p, x)
             ok = ok & moved
             h_stab = jnp.where(ok, stab(lam, ok), ctl.h_stab)
             ctl = ctl._replace(h_stab=h_stab, c2_ref=jnp.where(ok, _cos2_theta(x), ctl.c2_ref))
             h_next, _ = plan(ctl, acc, x)
-            cert = jax.vmap(lane_certify, in_axes=(0, 0, 0, None))
-            acc = cert(cert(acc, lam, ok, ctl.h_last[0]), lam, ok & (ctl.t[0] < T), h_next)
+            acc = certify(certify(acc, lam, ok, ctl.h_last[0]), lam, ok & (ctl.t[0] < T), h_next)
             return Carry(x, k1, acc, None, ctl)
 
         return jax.lax.fori_loop(b_start, b_stop, block, carry)
@@ -410,12 +408,6 @@ def _batch_functions_auto(cfg: SimConfig):
         return fin(carry.acc, carry.x, p, lane), None
 
     return init, advance, finalize
-
-
-def simulate_lane(p: P.Params, cfg: SimConfig):
-    """One whole closed-loop rollout (unbatched): (metrics dict, trajectory or None)."""
-    init, advance, finalize = _lane_functions(cfg)
-    return finalize(advance(init(p), p, 0, cfg.n_blocks), p)
 
 
 @functools.lru_cache(maxsize=32)
@@ -527,7 +519,7 @@ def run_flat(flat: Mapping[str, np.ndarray], cfg: SimConfig, progress: Callable 
 
     from .devices import lane_devices
 
-    devs = tuple(devices) if devices is not None and not isinstance(devices, int) else lane_devices(devices)
+    devs = lane_devices(devices)
     n_lanes = len(next(iter(flat.values())))
     used, per = split_plan(n_lanes, len(devs))
     devs = devs[:used]
@@ -614,8 +606,7 @@ def rollout(params: Mapping[str, Any] | P.Params | None = None, *, preset: str |
 def _initial_step_fn(reference: Reference, dtype: str):
     def one(p):
         x0, _, acc = _initial(p, make_config(reference=reference, dtype=dtype), 1.0)
-        lam, ok = metrics.spectrum(acc, lambda t, x: closed_loop.vector_field(t, x, p, reference),
-                                   jnp.asarray(0.0, dtype), x0)
+        lam, ok = metrics.spectrum(acc, _field(p, reference), jnp.asarray(0.0, dtype), x0)
         return jnp.where(ok, integrate.max_stable_step(lam), jnp.nan)
 
     return jax.jit(jax.vmap(one))

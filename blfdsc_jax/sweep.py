@@ -294,10 +294,7 @@ def check_study(st: Study) -> None:
     if st.dtype not in ("float64", "float32"):
         raise StudyError(f"dtype must be float64 or float32, got {st.dtype!r}")
     try:
-        if st.dt == "auto":
-            validate_time(st.horizon, st.dt_max, "dt_max")
-        else:
-            validate_time(st.horizon, st.dt)
+        validate_time(st.horizon, st.dt, st.dt_max)
     except P.ParameterError as e:
         raise StudyError(str(e)) from None
     if st.chunk < 1:
@@ -512,7 +509,7 @@ def run_study(st: Study, out_dir: str, *, force: bool = False, progress: bool = 
     if not 0 <= pi < pc:
         raise StudyError(f"process_index must be in [0, {pc}), got {pi}")
 
-    devs = tuple(devices) if devices is not None and not isinstance(devices, int) else lane_devices(devices)
+    devs = lane_devices(devices)
 
     check_study(st)
     cfg = runner.make_config(horizon=st.horizon, dt=st.dt, reference=st.reference, dtype=st.dtype,
