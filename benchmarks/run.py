@@ -194,7 +194,7 @@ def finite_json(o):
 def lane_values(B, **extra):
     import numpy as np
 
-    from blfdsc_jax import params as P
+    from blfdsc_jax.model import params as P
 
     vals = {"k_zeta": np.linspace(KZ_RANGE[0], KZ_RANGE[1], B)}
     vals.update(extra)
@@ -202,18 +202,10 @@ def lane_values(B, **extra):
 
 
 def pkg_fingerprint():
-    """sha1 of the blfdsc_jax/*.py sources that this process would import (short hex)."""
-    import hashlib
-    import importlib.util
+    """Hash of the blfdsc_jax sources that this process imports (short hex, blfdsc_jax.provenance)."""
+    from blfdsc_jax.provenance import source_hash
 
-    spec = importlib.util.find_spec("blfdsc_jax")
-    d = os.path.dirname(spec.origin) if spec and spec.origin else os.path.join(REPO, "blfdsc_jax")
-    h = hashlib.sha1()
-    for name in sorted(os.listdir(d)):
-        if name.endswith(".py"):
-            with open(os.path.join(d, name), "rb") as fh:
-                h.update(name.encode() + b"\0" + fh.read())
-    return h.hexdigest()[:12]
+    return source_hash(12)
 
 
 def git_info():
@@ -253,8 +245,8 @@ def worker_rollout(a):
     import numpy as np
 
     import blfdsc_jax  # noqa: F401  (float64)
-    from blfdsc_jax import params as P
-    from blfdsc_jax import runner as R
+    from blfdsc_jax.model import params as P
+    from blfdsc_jax.sim import rollout as R
 
     t_import = time.perf_counter() - t_start
     cfg = R.make_config(horizon=a.steps * DT, dt=DT, reference="involute", dtype=a.dtype,
@@ -369,7 +361,7 @@ def worker_paper(a):
     Lanes: the 8 accuracy lanes (k_ζ = linspace(4, 12, 8)) tiled to B.  The first call compiles,
     the second is timed.
     """
-    from blfdsc_jax.devices import use_cpu_devices
+    from blfdsc_jax.sim.devices import use_cpu_devices
 
     use_cpu_devices(a.devices)
     import numpy as np
@@ -404,8 +396,8 @@ def worker_ceiling(a):
     import jax.numpy as jnp
 
     import blfdsc_jax as bj
-    from blfdsc_jax import closed_loop as CL
-    from blfdsc_jax import params as P
+    from blfdsc_jax.model import closed_loop as CL
+    from blfdsc_jax.model import params as P
 
     ref = bj.get_reference("involute")
     dtype = jnp.dtype(a.dtype)
@@ -494,12 +486,13 @@ class Ctx:
         import numpy as np
 
         import blfdsc_jax as bj
-        from blfdsc_jax import closed_loop as CL
-        from blfdsc_jax import integrate as I
-        from blfdsc_jax import metrics as M
-        from blfdsc_jax import params as P
+        from blfdsc_jax.model import closed_loop as CL
+        from blfdsc_jax.sim import rk4 as I
+        from blfdsc_jax.sim import certificate as MC, metrics as M
+        from blfdsc_jax.model import params as P
 
         self.jax, self.jnp, self.np, self.bj, self.CL, self.I, self.M, self.P = jax, jnp, np, bj, CL, I, M, P
+        self.MC = MC
         self.ref = bj.get_reference("involute")
         self.to_form, self.to_arrays, self.state_form = integrated_form(CL)
         self._bare = {}
@@ -821,7 +814,7 @@ def bench_diffrax(ctx, plan, zref, targets):
 
 def project_rate(ctx, B, n, dtype="float64", check_every=200, reps=2):
     """The project's compiled advance (same as the rollout workers) timed in the driver, best of reps."""
-    from blfdsc_jax import runner as R
+    from blfdsc_jax.sim import rollout as R
 
     jax, jnp = ctx.jax, ctx.jnp
     cfg = R.make_config(horizon=n * DT, dt=DT, reference="involute", dtype=dtype, check_every=check_every)
@@ -842,7 +835,7 @@ def project_rate(ctx, B, n, dtype="float64", check_every=200, reps=2):
 
 def bench_breakdown(ctx, plan):
     """Where a project step's time goes: bare RK4, observe, the certificate, kernel counts."""
-    np, jax, jnp, CL, M, ref = ctx.np, ctx.jax, ctx.jnp, ctx.CL, ctx.M, ctx.ref
+    np, jax, jnp, CL, M, MC, ref = ctx.np, ctx.jax, ctx.jnp, ctx.CL, ctx.M, ctx.MC, ctx.ref
     out = {}
     # bare RK4 (same rk4_step and vector field, no metrics, no certificate) and, back to back in the
     # same process and conditions, the project's compiled advance at the same batch and steps
@@ -896,7 +889,7 @@ def bench_breakdown(ctx, plan):
     acc = jax.vmap(lambda p1, x1: M.init(M.observe(t, x1, CL.terms(t, x1, p1, ref), p1, ref), dtype))(p, x)
 
     def check(p1, x1, a1):
-        return M.stability_check(a1, lambda tt, xx: CL.vector_field(tt, xx, p1, ref), t, x1, jnp.asarray(DT, dtype))
+        return MC.stability_check(a1, lambda tt, xx: CL.vector_field(tt, xx, p1, ref), t, x1, jnp.asarray(DT, dtype))
 
     def jac_only(p1, x1):
         from jax.flatten_util import ravel_pytree

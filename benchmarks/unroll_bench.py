@@ -27,14 +27,15 @@ def main(argv=None):
     import jax
     import jax.numpy as jnp
 
-    from blfdsc_jax import params as P, runner as R
+    from blfdsc_jax.model import params as P
+    from blfdsc_jax.sim import config as C, rollout as R
 
     unrolls = [int(u) for u in a.unroll.split(",")]
     vals = P.broadcast(P.resolve({"k_zeta": np.linspace(4.0, 12.0, a.lanes)}, preset="paper"))
     p = P.to_params(vals)
     runs = {}
     for u in unrolls:
-        cfg = R.make_config(horizon=a.steps * R.DEFAULT_DT, unroll=u)
+        cfg = R.make_config(horizon=a.steps * C.DEFAULT_DT, unroll=u)
         init, adv, fin = R.compiled(cfg)
         t0 = time.perf_counter()
         c = adv(init(p), p, jnp.int32(0), jnp.int32(1))

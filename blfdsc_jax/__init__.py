@@ -2,6 +2,11 @@
 closed loop does there (Dasgupta, Basu Roy, Bhasin, "Barrier-Lyapunov Function based Dynamic
 Surface Control of Quad-Rotorcraft").
 
+Layout (imports point one way, down this list): :mod:`.model` (parameters, references, vehicle
+and control laws) → :mod:`.analysis` (Theorem 1's conditions) → :mod:`.sim` (step schemes,
+metrics, certificate, devices, rollouts) → :mod:`.study` (study files, sweeps, datasets, plots)
+→ :mod:`.cli` (the ``blfdsc`` command).
+
 Importing the package enables JAX's 64-bit mode: float64 is the default precision of every
 documented entry point (the attitude loop is stiff and the barrier sensitive); pass
 ``dtype="float32"`` to opt out per call.
@@ -11,16 +16,21 @@ import jax
 
 jax.config.update("jax_enable_x64", True)
 
-from .params import (CANONICAL_NAMES, DEFAULTS, PRESETS, Params, ParameterError,  # noqa: E402
-                     make_params)
-from .references import REFERENCES, Reference, get_reference  # noqa: E402
-from .closed_loop import State, vector_field, initial_state  # noqa: E402
-from .runner import STATUS, Result, SimConfig, initial_pitch_error, rollout  # noqa: E402
+from .provenance import __version__  # noqa: E402
 
-__version__ = "0.1.0"
+from .model.params import (CANONICAL_NAMES, DEFAULTS, PRESETS, Params, ParameterError,  # noqa: E402
+                           make_params)
+from .model.references import REFERENCES, Reference, get_reference  # noqa: E402
+from .model.closed_loop import State, vector_field, initial_state  # noqa: E402
+from .sim.config import STATUS, SimConfig  # noqa: E402
+from .sim.rollout import Result, initial_pitch_error, rollout  # noqa: E402
+from .study.spec import Study, StudyError, load_study  # noqa: E402
+from .study.engine import run_study  # noqa: E402
+from .study.dataset import load_results  # noqa: E402
 
 __all__ = [
     "CANONICAL_NAMES", "DEFAULTS", "PRESETS", "Params", "ParameterError", "make_params",
     "REFERENCES", "Reference", "get_reference", "State", "vector_field", "initial_state",
-    "STATUS", "Result", "SimConfig", "initial_pitch_error", "rollout", "__version__",
+    "STATUS", "Result", "SimConfig", "initial_pitch_error", "rollout", "Study", "StudyError", "load_study",
+    "run_study", "load_results", "__version__",
 ]

@@ -1,10 +1,11 @@
-"""dt = "auto": the stiffness-controlled RK4 step (runner._batch_functions_auto) and its sweeps."""
+"""dt = "auto": the stiffness-controlled RK4 step (blfdsc_jax.sim.auto) and its sweeps."""
 
 import numpy as np
 import pytest
 
 import blfdsc_jax as bj
-from blfdsc_jax import ParameterError, runner
+from blfdsc_jax import ParameterError
+from blfdsc_jax.sim import config as runner, devices as D
 
 # The shared step changes a lane's round-off with its batch-mates only through the batch size
 # (1e-15 relative, amplified to ~1e-13 over 1 s of the stiff loop): 1e-10 is far above that and
@@ -51,12 +52,12 @@ def test_auto_config_is_checked():
 
 
 def test_auto_sweep_groups_cells_and_returns_them_in_grid_order(tmp_path):
-    from blfdsc_jax import sweep as S
+    from blfdsc_jax.study import spec as S
 
     st = S.Study(name="auto")
     st.axes = [S.parse_axis("theta0", "1.2,0,0.6,0.3"), S.parse_axis("k_zeta", "6,10")]
     st.horizon, st.dt, st.chunk = 0.2, "auto", 4
-    ds = S.run_study(st, str(tmp_path / "out"), progress=False, heatmaps=False)
+    ds = bj.run_study(st, str(tmp_path / "out"), progress=False, heatmaps=False)
     order = np.load(tmp_path / "out" / "order.npy")
     assert sorted(order.tolist()) == list(range(8))
     # the theta0 = 1.2 cells (stiffest at t = 0) are packed last, together

@@ -4,7 +4,7 @@
 import numpy as np
 import pytest
 
-from blfdsc_jax import conditions as C
+from blfdsc_jax.analysis import conditions as C
 
 
 def brute_force_feasible(k_zeta, mass, A_min, alpha, gamma, delta, beta, n=70):

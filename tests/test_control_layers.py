@@ -5,8 +5,8 @@ import jax.numpy as jnp
 import numpy as np
 
 import blfdsc_jax as bj
-from blfdsc_jax import closed_loop as CL, dsc, params as P, position, vehicle
-from blfdsc_jax.references import get_reference
+from blfdsc_jax.model import closed_loop as CL, dsc, params as P, position, vehicle
+from blfdsc_jax.model.references import get_reference
 
 
 def test_desired_angles_invert_b3(rng):
@@ -42,7 +42,7 @@ def test_closed_loop_35_holds():
         A = p.gains.A_eta
         r_dot = (dx.eta_c_dot - dx.eta_dot) + A * (x.eta_c_dot - x.eta_dot)
         I = vehicle.inertia(p.vehicle)
-        from blfdsc_jax import attitude
+        from blfdsc_jax.model import attitude
 
         tr = vehicle.trig(x.eta)
         res = (vehicle.M_mv(tr, I, r_dot) + vehicle.V_mv(tr, x.eta_dot, I, tm.r_eta) + p.gains.K_eta * tm.r_eta
@@ -75,7 +75,7 @@ def test_filter_surface_dynamics_22(rng):
 
 
 def test_barrier_term_changes_sign_at_k_theta():
-    from blfdsc_jax import attitude
+    from blfdsc_jax.model import attitude
 
     k = 0.5
     inside = attitude.barrier_term(jnp.array([0.1, 0.49, 0.2]), k)

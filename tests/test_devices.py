@@ -5,8 +5,9 @@ import numpy as np
 import pytest
 
 import blfdsc_jax as bj
-from blfdsc_jax import ParameterError, runner
-from blfdsc_jax.devices import lane_devices, use_cpu_devices
+from blfdsc_jax import ParameterError
+from blfdsc_jax.sim import config as runner, devices as D
+from blfdsc_jax.sim.devices import lane_devices, use_cpu_devices
 
 # Round-off only: where a lane lands changes its vectorisation, not its arithmetic; the batch size
 # alone moves results by ~1e-15 relative, and 10 s of a stiff loop amplifies that to ~1e-13.
@@ -15,10 +16,10 @@ RTOL, ATOL = 1e-10, 1e-12
 
 def test_two_host_devices_are_in_use():
     assert jax.local_device_count() == 2
-    assert runner.split_plan(1, 2) == (1, 2)  # one lane: one device, as two copies
-    assert runner.split_plan(3, 2) == (1, 3)
-    assert runner.split_plan(5, 2) == (2, 3)  # padded to 6
-    assert runner.split_plan(1024, 2) == (2, 512)
+    assert D.split_plan(1, 2) == (1, 2)  # one lane: one device, as two copies
+    assert D.split_plan(3, 2) == (1, 3)
+    assert D.split_plan(5, 2) == (2, 3)  # padded to 6
+    assert D.split_plan(1024, 2) == (2, 512)
 
 
 def _assert_same(a, b):
@@ -45,7 +46,7 @@ def test_sharded_rollout_matches_one_device_with_a_poisoned_lane():
 
 
 def test_sweep_dataset_does_not_depend_on_device_count(tmp_path):
-    from blfdsc_jax import sweep as S
+    from blfdsc_jax.study import spec as S
 
     def study():
         st = S.Study(name="dev")
@@ -53,8 +54,8 @@ def test_sweep_dataset_does_not_depend_on_device_count(tmp_path):
         st.horizon, st.chunk = 0.2, 4  # two chunks, the second padded
         return st
 
-    a = S.run_study(study(), str(tmp_path / "one"), progress=False, heatmaps=False, devices=1)
-    b = S.run_study(study(), str(tmp_path / "two"), progress=False, heatmaps=False, devices=2)
+    a = bj.run_study(study(), str(tmp_path / "one"), progress=False, heatmaps=False, devices=1)
+    b = bj.run_study(study(), str(tmp_path / "two"), progress=False, heatmaps=False, devices=2)
     assert a.attrs["device"].endswith("x1") and b.attrs["device"].endswith("x2")
     for k in a.data_vars:
         if a[k].dtype.kind in "fc":
@@ -85,13 +86,14 @@ def test_cli_rejects_a_bad_device_count(capsys):
 
 TWO_PROCESS_SCRIPT = """
 import sys
-from blfdsc_jax.devices import use_cpu_devices
+from blfdsc_jax.sim.devices import use_cpu_devices
 use_cpu_devices(1)
-from blfdsc_jax import sweep as S
+import blfdsc_jax as bj
+from blfdsc_jax.study import spec as S
 st = S.Study(name="mp")
 st.axes = [S.parse_axis("k_zeta", "4:10:3"), S.parse_axis("theta0", "0,0.5")]
 st.horizon, st.chunk = 0.05, 2
-ds = S.run_study(st, sys.argv[1], progress=False, process_index=int(sys.argv[2]), process_count=2, wait_timeout_s=240)
+ds = bj.run_study(st, sys.argv[1], progress=False, process_index=int(sys.argv[2]), process_count=2, wait_timeout_s=240)
 print("CELLS", int(ds.sizes["k_zeta"] * ds.sizes["theta0"]))
 """
 
@@ -102,7 +104,7 @@ def test_two_processes_share_a_sweep_like_jax_distributed(tmp_path):
     import subprocess
     import sys
 
-    from blfdsc_jax import sweep as S
+    from blfdsc_jax.study import spec as S
 
     out = tmp_path / "mp"
     env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
@@ -116,7 +118,7 @@ def test_two_processes_share_a_sweep_like_jax_distributed(tmp_path):
     st = S.Study(name="mp")
     st.axes = [S.parse_axis("k_zeta", "4:10:3"), S.parse_axis("theta0", "0,0.5")]
     st.horizon, st.chunk = 0.05, 2
-    one = S.run_study(st, str(tmp_path / "single"), progress=False, heatmaps=False, devices=1)
-    two = S.load_results(str(out / "results.nc"))
+    one = bj.run_study(st, str(tmp_path / "single"), progress=False, heatmaps=False, devices=1)
+    two = bj.load_results(str(out / "results.nc"))
     for k in ("final_zeta", "max_abs_e_theta", "status", "rk4_excess"):
         np.testing.assert_allclose(two[k].values, one[k].values, rtol=RTOL, atol=ATOL, err_msg=k)

@@ -6,9 +6,9 @@ import numpy as np
 import scipy.linalg
 
 import blfdsc_jax as bj
-from blfdsc_jax import closed_loop as CL
-from blfdsc_jax.integrate import RK4_REAL_LIMIT, rk4_amplification, rk4_step, stability_excess
-from blfdsc_jax.references import get_reference
+from blfdsc_jax.model import closed_loop as CL
+from blfdsc_jax.sim.rk4 import RK4_REAL_LIMIT, rk4_amplification, rk4_step, stability_excess
+from blfdsc_jax.model.references import get_reference
 
 
 def _slope(dts, errs):

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 import blfdsc_jax as bj
-from blfdsc_jax.runner import STATUS
+from blfdsc_jax.sim.config import STATUS
 
 SHORT = dict(horizon=0.05, dt=2.5e-5)  # one shared compiled config for the quick tests
 
@@ -92,7 +92,7 @@ def test_float32_is_selectable_and_close():
 
 
 def test_recorded_trajectory_and_signals():
-    from blfdsc_jax.runner import trajectory_signals
+    from blfdsc_jax.sim.rollout import trajectory_signals
 
     r = bj.rollout(record=True, check_every=100, **SHORT)
     assert r.t.shape == (21,) and r.trajectory.zeta.shape == (21, 3)

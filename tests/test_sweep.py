@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 import xarray as xr
 
-from blfdsc_jax import sweep as S
+import blfdsc_jax as bj
+from blfdsc_jax.study import spec as S
 from blfdsc_jax.cli import main
 
 AXES = ["--axis", "k_zeta=4:10:3", "--axis", "theta0=0,0.6,1.2"]
@@ -31,7 +32,7 @@ def uninterrupted(tmp_path_factory):
 
 
 def test_sweep_dataset_dims_coords_variables(uninterrupted):
-    ds = S.load_results(str(uninterrupted))
+    ds = bj.load_results(str(uninterrupted))
     assert list(ds["status"].dims) == ["k_zeta", "theta0"]
     np.testing.assert_allclose(ds["k_zeta"].values, [4.0, 7.0, 10.0])
     np.testing.assert_allclose(ds["theta0"].values, [0.0, 0.6, 1.2])
@@ -47,8 +48,6 @@ def test_sweep_dataset_dims_coords_variables(uninterrupted):
         assert key in ds.attrs
     assert ds.attrs["dtype"] == "float64"
     # the cell (k_zeta=7, theta0=1.2) equals a direct rollout of that cell
-    import blfdsc_jax as bj
-
     one = bj.rollout({"k_zeta": 7.0, "theta0": 1.2}, horizon=0.02)
     assert float(ds["max_abs_pitch"].sel(k_zeta=7.0, theta0=1.2)) == float(one["max_abs_pitch"])
 
@@ -157,7 +156,7 @@ def test_invalid_cells_are_masked_with_reason(tmp_path, capsys):
     code = main(["sweep", "--axis", "tau2=0.5,1.5", "--set", "alpha_tau=eq19", "--set", "tau1=0.01",
                  "--horizon", "0.02", "--quiet", "--out", str(out)])
     assert code == 0
-    ds = S.load_results(str(out))
+    ds = bj.load_results(str(out))
     assert list(ds["config_valid"].values) == [False, True]
     assert "alpha_tau must be > 0" in str(ds["invalid_reason"].values[0]) and ds["invalid_reason"].values[1] == ""
     assert np.isnan(ds["final_position_error"].values[0]) and np.isfinite(ds["final_position_error"].values[1])

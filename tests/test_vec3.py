@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from blfdsc_jax.vec3 import Vec3, each, shared, sincos, stack, vec
+from blfdsc_jax.model.vec3 import Vec3, each, shared, sincos, stack, vec
 
 
 def test_arithmetic_matches_numpy(rng):

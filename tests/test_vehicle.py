@@ -5,8 +5,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from blfdsc_jax import vehicle as V
-from blfdsc_jax.params import Vehicle
+from blfdsc_jax.model import vehicle as V
+from blfdsc_jax.model.params import Vehicle
 
 VEH = Vehicle(mass=0.468, Ixx=4.856e-3, Iyy=4.856e-3, Izz=8.801e-3)
 I = V.inertia(Vehicle(*(jnp.asarray(v) for v in VEH)))

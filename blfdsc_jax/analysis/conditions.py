@@ -16,7 +16,7 @@ import math
 
 import jax.numpy as jnp
 
-from .params import G
+from ..model.params import G
 
 BINDING_CODES = (46, 47, 48)
 

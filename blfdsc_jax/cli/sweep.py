@@ -1,16 +1,16 @@
-"""``blfdsc sweep`` and ``blfdsc plot``: thin shells over :mod:`sweep` and :mod:`heatmaps`."""
+"""``blfdsc sweep``: a study file and/or axes → a resumable sweep, its dataset and heatmaps."""
 
 from __future__ import annotations
 
 import os
 import sys
 
-from .cli import UsageError, parse_number, parse_sets, parse_time
+from .common import UsageError, parse_number, parse_sets, parse_time
 
 DEFAULT_STUDY = os.path.join("studies", "default.toml")
 
 
-def add_commands(sub):
+def add_parser(sub):
     s = sub.add_parser("sweep", help="N-D gain-condition sweep: dataset + heatmaps")
     s.add_argument("study", nargs="?", default=None, metavar="STUDY.toml",
                    help=f"study file (default {DEFAULT_STUDY} when no --axis is given)")
@@ -33,24 +33,6 @@ def add_commands(sub):
     s.add_argument("--force", action="store_true", help="overwrite an output directory holding another study")
     s.add_argument("--quiet", action="store_true", help="no progress bar")
 
-    p = sub.add_parser("plot", help="redraw a heatmap from saved sweep results (no simulation)")
-    p.add_argument("results", metavar="RESULTS", help="results.nc or the sweep's output directory")
-    p.add_argument("--x", required=True, metavar="AXIS")
-    p.add_argument("--y", required=True, metavar="AXIS")
-    p.add_argument("--metric", required=True, metavar="M")
-    p.add_argument("--at", action="append", metavar="NAME=VALUE", help="fix another axis (nearest value)")
-    p.add_argument("--reduce", default=None, choices=("all", "any", "mean", "min", "max"),
-                   help="how to reduce the axes that are neither shown nor fixed (default per metric)")
-    p.add_argument("--out", default=None, metavar="FILE.png", help="output PNG (default beside the results)")
-
-
-def dispatch(args) -> int:
-    if args.command == "sweep":
-        return cmd_sweep(args)
-    if args.command == "plot":
-        return cmd_plot(args)
-    raise UsageError(f"unknown command {args.command!r}")
-
 
 def parse_devices(text: str):
     """``auto`` or a positive integer (the --devices option)."""
@@ -68,7 +50,7 @@ def parse_devices(text: str):
 def setup_devices(args):
     """Before JAX runs anything: one CPU device per core (or --devices N).  Returns the device count
     to split chunks over (None: every local device)."""
-    from .devices import use_cpu_devices
+    from ..sim.devices import use_cpu_devices
 
     want = parse_devices(args.devices)
     use_cpu_devices(want)
@@ -80,15 +62,15 @@ def setup_devices(args):
 
 
 def _device_text(n):
-    from .devices import lane_devices
+    from ..sim.devices import lane_devices
 
     devs = lane_devices(n)
     kind = getattr(devs[0], "device_kind", devs[0].platform)
     return f"{len(devs)} {devs[0].platform} device{'s' if len(devs) > 1 else ''} ({kind})"
 
 
-def cmd_sweep(args) -> int:
-    from . import sweep as S
+def run(args) -> int:
+    from ..study import engine as E, spec as S
 
     n_devices = setup_devices(args)
     try:
@@ -107,7 +89,7 @@ def cmd_sweep(args) -> int:
         st = S.load_study(path) if path else S.Study(name="cli")
         if args.preset is not None:
             st.preset = args.preset
-            from . import params as P
+            from ..model import params as P
 
             if st.preset not in P.PRESETS:
                 raise UsageError(f"preset must be one of {', '.join(P.PRESETS)}, got {st.preset!r}")
@@ -129,39 +111,13 @@ def cmd_sweep(args) -> int:
                   f"{st.horizon:g} s at {st.dt_text}, chunks of {min(st.chunk, st.n_cells)} lanes "
                   f"on {_device_text(n_devices)} -> {out}",
                   file=sys.stderr, flush=True)
-        ds = S.run_study(st, out, force=args.force, progress=not args.quiet, devices=n_devices)
+        ds = E.run_study(st, out, force=args.force, progress=not args.quiet, devices=n_devices)
     except S.StudyError as e:
         raise UsageError(str(e)) from None
-    from .runner import STATUS
+    from ..sim.config import STATUS
     import numpy as np
 
     counts = {name: int((np.asarray(ds["status"].values) == i).sum()) for i, name in enumerate(STATUS)}
     print(f"wrote {os.path.join(out, 'results.nc')} and {os.path.join(out, 'heatmaps')}/")
     print("cells: " + ", ".join(f"{k} {v}" for k, v in counts.items() if v))
-    return 0
-
-
-def cmd_plot(args) -> int:
-    from . import heatmaps as H
-    from . import sweep as S
-
-    try:
-        ds = S.load_results(args.results)
-    except S.StudyError as e:
-        raise UsageError(str(e)) from None
-    at = {}
-    for item in args.at or ():
-        if "=" not in item:
-            raise UsageError(f"--at takes NAME=VALUE, got {item!r}")
-        k, v = item.split("=", 1)
-        at[k.strip()] = parse_number(k.strip(), v)
-    base = args.results if os.path.isdir(args.results) else os.path.dirname(os.path.abspath(args.results))
-    out = args.out or os.path.join(base, "heatmaps", f"{args.metric}_{args.y}_vs_{args.x}.png")
-    try:
-        H.slice_2d(ds, args.metric, args.x, args.y, at, args.reduce)  # validate before writing anything
-        H.heatmap(ds, args.metric, args.x, args.y, out, at=at, reduce=args.reduce,
-                  title_prefix=ds.attrs.get("title", ""))
-    except H.PlotError as e:
-        raise UsageError(str(e)) from None
-    print(out)
     return 0

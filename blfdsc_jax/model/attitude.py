@@ -6,7 +6,7 @@ open-loop error system (25) into the closed loop (35) is
     Jᵀ τ = M_η (η̈_c + A_η ė_η) + V_η (η̇_c + A_η e_η) + K_η r_η + e_η + η̄,
 
 with η̈_c from the filter (18), so no derivative of η_d is ever computed by the controller.
-Vectors are taken as any length-3 indexable and returned as :class:`~blfdsc_jax.vec3.Vec3`.
+Vectors are taken as any length-3 indexable and returned as :class:`~blfdsc_jax.model.vec3.Vec3`.
 """
 
 from __future__ import annotations

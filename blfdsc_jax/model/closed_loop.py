@@ -5,7 +5,7 @@ State (21 numbers per lane), a pytree :class:`State` of seven 3-vectors:
 η_c, η̇_c (DSC filter (18)).
 
 A State's vectors are either (3,) arrays (the public form: :func:`initial_state`, what
-:func:`blfdsc_jax.rollout` returns) or :class:`~blfdsc_jax.vec3.Vec3` triples of scalars (the
+:func:`blfdsc_jax.rollout` returns) or :class:`~blfdsc_jax.model.vec3.Vec3` triples of scalars (the
 form the runner integrates: 21 scalar leaves, so that under ``vmap`` the RK4 stages and the whole
 right-hand side are elementwise on ``(B,)`` arrays).  :func:`vector_field`, :func:`terms`,
 :func:`derivative` and :func:`desired_attitude_rates` return the form they are given;

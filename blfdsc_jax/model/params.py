@@ -2,7 +2,7 @@
 
 Every quantity a user may sweep is an array leaf of a pytree (``typing.NamedTuple``), so the same
 structure holds a scalar run or a batch of runs; the batch axis only ever appears through ``vmap``
-at the API edge (:mod:`blfdsc_jax.rollout`).
+at the API edge (:mod:`blfdsc_jax.sim.rollout`).
 
 Canonical names (identical in the Python API, the CLI, study files and result datasets):
 
@@ -252,7 +252,7 @@ def invalid_reasons(values: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
     """Per-lane boolean masks of rule violations, keyed by a one-line rule text.
 
     The pitch-barrier rule |e_θ(0)| < k_θ needs the closed loop's η_d(0) and is checked by
-    :func:`blfdsc_jax.rollout.initial_pitch_error`.
+    :func:`blfdsc_jax.sim.rollout.initial_pitch_error`.
     """
     out = {}
     for name in POSITIVE:

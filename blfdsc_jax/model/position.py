@@ -2,7 +2,7 @@
 
 Symbols: e_ζ = ζ_d − ζ (m), r_ζ filtered tracking error (10), e_f auxiliary filter state (11),
 T_d desired propulsive force (12) (N), η_d = (φ_d, θ_d, ψ_d) desired attitude (14)-(15) (rad).
-Vectors are taken as any length-3 indexable and returned as :class:`~blfdsc_jax.vec3.Vec3`.
+Vectors are taken as any length-3 indexable and returned as :class:`~blfdsc_jax.model.vec3.Vec3`.
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ def filtered_error(e, e_dot, e_f, alpha_zeta):
 def aux_filter_rate(e, e_f, r, k_zeta, gamma_zeta):
     """(11) ė_f = Cosh²(e_f) (−k_ζ r_ζ + tanh(e_ζ) − γ_ζ tanh(e_f)), e_f(0) = 0.
 
-    Can escape in finite time (tanh e_f → ±1): detected by :mod:`blfdsc_jax.metrics`.
+    Can escape in finite time (tanh e_f → ±1): detected by :mod:`blfdsc_jax.sim.metrics`.
     """
     return each(jnp.cosh, e_f) ** 2 * (-k_zeta * vec(r) + each(jnp.tanh, e) - gamma_zeta * each(jnp.tanh, e_f))
 

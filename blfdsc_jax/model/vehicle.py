@@ -2,9 +2,9 @@
 
 All 3×3 algebra is written as explicit scalar expressions (no small-matrix solves), and the six
 transcendentals sin/cos(φ, θ, ψ) are computed once per evaluation (:func:`trig`, through
-:func:`~blfdsc_jax.vec3.sincos`, so that XLA does not recompute them in every fused loop).
-Vectors are taken as any length-3 indexable ((3,) array, :class:`~blfdsc_jax.vec3.Vec3`) and
-returned as :class:`~blfdsc_jax.vec3.Vec3` triples of scalars, so that under ``vmap`` every
+:func:`~blfdsc_jax.model.vec3.sincos`, so that XLA does not recompute them in every fused loop).
+Vectors are taken as any length-3 indexable ((3,) array, :class:`~blfdsc_jax.model.vec3.Vec3`) and
+returned as :class:`~blfdsc_jax.model.vec3.Vec3` triples of scalars, so that under ``vmap`` every
 intermediate is a ``(B,)`` array (no ``(B, 3)`` concatenates and slices); η = (φ, θ, ψ).
 
 Symbols: J(η) velocity transformation (ω = J η̇), I = diag(Ixx, Iyy, Izz),

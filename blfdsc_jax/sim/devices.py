@@ -1,7 +1,7 @@
 """Which JAX devices the lanes of a rollout are spread over.
 
 A rollout's lanes are independent, so the batch is split evenly over the local devices of the
-default backend (:func:`lane_devices`), one ``shard_map`` shard each (:mod:`blfdsc_jax.runner`).
+default backend (:func:`lane_devices`), one ``shard_map`` shard each (:mod:`blfdsc_jax.sim.schemes`).
 On a GPU machine that is every local GPU.  On a CPU, XLA runs one computation on one core, so a
 2-core machine is used fully only as two *host devices*: :func:`use_cpu_devices` asks for them
 (``jax_num_cpu_devices``) and must run before JAX executes anything; the ``blfdsc`` CLI calls it
@@ -18,7 +18,9 @@ import sys
 
 import jax
 
-from .params import ParameterError
+import numpy as np
+
+from ..model.params import ParameterError
 
 
 def cpu_cores() -> int:
@@ -73,3 +75,31 @@ def lane_devices(n=None) -> tuple:
     if isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= len(devs):
         raise ParameterError(f"devices must be an integer from 1 to {len(devs)} (local devices), got {n!r}")
     return devs[:n]
+
+
+def mesh(devices):
+    """A one-axis device mesh named ``lanes``."""
+    from jax.sharding import Mesh
+
+    return Mesh(np.array(devices), ("lanes",))
+
+
+def lane_sharding(devices):
+    """The sharding of a lane-major array split over ``devices`` (leading axis)."""
+    from jax.sharding import NamedSharding, PartitionSpec as PS
+
+    return NamedSharding(mesh(devices), PS("lanes"))
+
+
+MIN_LANES_PER_DEVICE = 2
+"""A device gets at least two lanes: XLA compiles a lane axis of size 1 as a degenerate one
+(different fusion, hence different round-off), see :func:`blfdsc_jax.sim.rollout.run_flat`."""
+
+
+def split_plan(n_lanes: int, n_devices: int) -> tuple[int, int]:
+    """(devices used, lanes per device) for ``n_lanes`` lanes on up to ``n_devices`` devices."""
+    used = max(1, min(n_devices, n_lanes // MIN_LANES_PER_DEVICE))
+    per = max(MIN_LANES_PER_DEVICE, -(-n_lanes // used))
+    return used, per
+
+

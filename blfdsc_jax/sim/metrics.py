@@ -4,8 +4,9 @@ At every RK4 step point (and at t = 0) :func:`observe` evaluates the quantities 
 "What a gain-condition study measures per run"; :func:`update` folds them into running sup / inf /
 sums.  A lane stops accumulating at its first *event*: non-finite state, barrier breach
 (|e_θ| ≥ k_θ) or auxiliary-filter escape (11); the event times are kept.  Every
-``check_every`` steps :func:`stability_check` linearises the closed loop (``jacfwd``) and
-measures RK4's linear stability there: the numerical certificate.
+``check_every`` steps :func:`blfdsc_jax.sim.certificate.stability_check` linearises the closed
+loop (``jacfwd``) and measures RK4's linear stability there: the numerical certificate.
+:func:`finalize` turns the accumulators into the run's metrics and status.
 """
 
 from __future__ import annotations
@@ -13,13 +14,15 @@ from __future__ import annotations
 import functools
 from typing import Any, NamedTuple
 
+import math
+
 import jax
 import jax.numpy as jnp
-from jax.custom_batching import custom_vmap
-from jax.flatten_util import ravel_pytree
 
-from . import closed_loop, dsc, integrate, position, vehicle
-from .vec3 import each
+from ..analysis import conditions
+from ..model import closed_loop, dsc, position, vehicle
+from ..model.vec3 import each
+from .config import CERTIFICATE_TOL
 
 ESCAPE_E_F = 14.0
 """|e_f| beyond which the filter (11) has escaped: |tanh e_f| within 1.4e-12 of 1 (MODEL.md)."""
@@ -172,57 +175,68 @@ def update(acc: Acc, obs: Obs, t, t_avg_from, k_theta, weight=1.0) -> Acc:
     )
 
 
-@custom_vmap
-def eigvals_lanewise(a):
-    """``jnp.linalg.eigvals(a)`` of one matrix; under ``vmap`` on CPU, one LAPACK call per matrix.
+def finalize(acc: Acc, x, p, cfg, ctl=None) -> dict[str, Any]:
+    """The run's metrics from its accumulators and final state (``x`` in array form); ``ctl`` is the
+    step control of ``dt = "auto"`` (:class:`blfdsc_jax.sim.auto.StepControl`), None for a fixed step."""
+    g, v = p.gains, p.vehicle
+    dtype = x.zeta.dtype
+    if ctl is None:  # fixed step: every lane reaches the horizon in cfg.n_steps steps
+        T = jnp.asarray(cfg.n_steps * cfg.step, dtype)
+        n_steps, stalled, dt_min_used = jnp.asarray(cfg.n_steps, jnp.int32), jnp.asarray(False), T / cfg.n_steps
+    else:  # dt = "auto": a lane ends at the horizon, at its first event, or stalled
+        T, n_steps, stalled, dt_min_used = ctl.t, ctl.n, jnp.isfinite(ctl.t_stall), ctl.h_min
+        T = jnp.asarray(T, dtype)
+    zd = cfg.reference(T)[0]
+    out: dict[str, Any] = {f"final_{n}": getattr(x, n) for n in closed_loop.STATE_NAMES}
+    out["t_end"] = T
+    out["n_steps"] = n_steps
+    out["min_dt"] = dt_min_used
+    out["stalled"] = stalled
+    out["final_position_error"] = jnp.sqrt(jnp.sum((zd - x.zeta) ** 2))
+    out["rms_position_error"] = jnp.where(acc.sq_err_n > 0, jnp.sqrt(acc.sq_err_sum / jnp.maximum(acc.sq_err_n, 1.0)),
+                                          jnp.nan)
+    out["max_abs_pitch"] = acc.max_abs_theta
+    out["max_abs_e_theta"] = acc.max_abs_e_theta
+    out["e_theta0"] = acc.e_theta0
+    out["barrier_ratio"] = acc.max_abs_e_theta / g.k_theta
+    out["min_T_zd"] = acc.min_Tz
+    out["max_norm_T_d"] = acc.max_norm_T_d
+    out["finite"] = jnp.isinf(acc.t_nonfinite)
+    out["t_nonfinite"] = acc.t_nonfinite
+    out["filter_escaped"] = jnp.isfinite(acc.t_escape)
+    out["t_filter_escaped"] = acc.t_escape
+    out["barrier_breached"] = jnp.isfinite(acc.t_breach)
+    out["t_barrier_breached"] = acc.t_breach
+    # (28)-(31)
+    out["c"], out["S_x"], out["S_y"], out["L_z"] = acc.max_norm_T_d, acc.max_abs_Tx, acc.max_abs_Ty, acc.min_Tz
+    out["eq19_residual"] = dsc.eq19_residual(g.tau1, g.tau2, g.alpha_tau)
+    out["delta_hat"], out["alpha_hat"] = acc.delta_hat, acc.alpha_hat
+    out["eps1"], out["eps2"], out["filter_error"] = acc.eps1, acc.eps2, acc.filter_error
+    # the two ultimate-bound terms of (53), without their 1/(4 k_τ2), 1/(4 k_τ3) factors
+    out["ub_tau1_term"] = (g.tau1 * acc.eps1) ** 2
+    out["ub_tau2_term"] = (g.tau2 * acc.eps2) ** 2
+    an = conditions.analyse(
+        g.k_zeta, v.mass, jnp.min(g.A_eta), g.alpha_zeta, g.gamma_zeta, g.k_theta,
+        c=acc.max_norm_T_d, S_x=acc.max_abs_Tx, S_y=acc.max_abs_Ty, L_z=acc.min_Tz,
+        delta_hat=acc.delta_hat, alpha_hat=acc.alpha_hat, max_zdd_d=acc.max_zdd_d)
+    out.update(an)
+    out["blf_held"] = (acc.e_theta0 < g.k_theta) & (out["barrier_ratio"] < 1.0) & ~out["barrier_breached"]
+    out["pitch_held"] = acc.max_abs_theta < math.pi / 2
+    out["rk4_excess"] = acc.rk4_excess
+    out["rk4_stiffness_ratio"] = acc.rk4_stiffness
+    event = jnp.minimum(acc.t_breach, acc.t_escape)
+    nan_first = acc.t_nonfinite < event  # an escape detected at the blow-up step itself counts as the escape
+    out["numerically_resolved"] = ((acc.rk4_excess <= CERTIFICATE_TOL) & ~(jnp.isfinite(acc.t_nonfinite) & nan_first)
+                                   & ~stalled)
+    positive = jnp.stack([v.mass, v.Ixx, v.Iyy, v.Izz, g.k_zeta, g.alpha_zeta, g.gamma_zeta, jnp.min(g.K_eta),
+                          jnp.min(g.A_eta), g.tau1, g.tau2, g.alpha_tau, g.k_theta])
+    out["config_valid"] = (jnp.all(positive > 0) & (jnp.abs(p.init.theta0) < math.pi / 2)
+                           & (acc.e_theta0 < g.k_theta))
+    status = jnp.where(out["pitch_held"], 0, 3)
+    status = jnp.where(out["barrier_breached"] | ~out["blf_held"], 1, status)
+    status = jnp.where(out["filter_escaped"], 2, status)
+    status = jnp.where(out["numerically_resolved"], status, 4)
+    out["status"] = jnp.where(out["config_valid"], status, 5).astype(jnp.int32)
+    return out
 
-    jaxlib 0.10.2's batched CPU ``geev`` fans the batch out over XLA's intra-op thread pool and
-    blocks on it (``jax::ParallelBatchMap``); when every pool thread is already running a device's
-    computation (several host devices, one per core) all of them wait forever.  A ``lax.map`` of
-    single-matrix calls never fans out, costs the same (61 vs 66 µs per 21×21 matrix measured on
-    this 2-core machine) and gives bitwise the same eigenvalues.  Other backends keep the batched call.
-    """
-    return jnp.linalg.eigvals(a)
 
-
-@eigvals_lanewise.def_vmap
-def _eigvals_lanewise_vmap(axis_size, in_batched, a):
-    if jax.default_backend() == "cpu":
-        return jax.lax.map(eigvals_lanewise, a), True
-    return jnp.linalg.eigvals(a), True
-
-
-def spectrum(acc: Acc, f, t, x):
-    """Eigenvalues of ∂f/∂x at (t, x) and whether they were measured (finite Jacobian, live lane).
-
-    A non-finite Jacobian (a dead lane) is replaced by zeros so that the LAPACK call cannot
-    misbehave; the lane's event flags already say what happened.
-    """
-    flat, unravel = ravel_pytree(x)
-    jac = jax.jacfwd(lambda y: ravel_pytree(f(t, unravel(y)))[0])(flat)
-    ok = jnp.all(jnp.isfinite(jac)) & acc.alive
-    jac = jnp.where(ok, jac, 0.0)
-    return eigvals_lanewise(jac), ok
-
-
-def certify(acc: Acc, lam, ok, dt) -> Acc:
-    """Record RK4's linear stability with step ``dt`` on the spectrum ``lam``.
-
-    ``rk4_excess``: :func:`integrate.stability_excess` of the eigenvalues dt λ of ∂f/∂x;
-    ``rk4_stiffness``: dt ρ(∂f/∂x) / 2.785 (RK4's real-axis limit), reported for information.
-    """
-    dtype = acc.rk4_excess.dtype
-    z = dt * lam
-    excess = integrate.stability_excess(z).astype(dtype)
-    stiff = (jnp.max(jnp.abs(z)) / integrate.RK4_REAL_LIMIT).astype(dtype)
-    return acc._replace(
-        rk4_excess=jnp.where(ok, jnp.maximum(acc.rk4_excess, excess), acc.rk4_excess),
-        rk4_stiffness=jnp.where(ok, jnp.maximum(acc.rk4_stiffness, stiff), acc.rk4_stiffness),
-    )
-
-
-def stability_check(acc: Acc, f, t, x, dt) -> Acc:
-    """Linearise ẋ = f(t, x) at (t, x) and record RK4's linear stability there with step ``dt``
-    (:func:`spectrum` then :func:`certify`): the numerical certificate of a fixed-step run."""
-    lam, ok = spectrum(acc, f, t, x)
-    return certify(acc, lam, ok, dt)

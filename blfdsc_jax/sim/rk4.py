@@ -81,7 +81,7 @@ def max_stable_step(lam):
     A decaying mode (Re λ < 0) must stay inside the region along its ray: h ≤ r(arg λ)/|λ|.  A
     growing mode is a property of the closed loop, not a numerical failure, so only its rotation
     is bounded: h ≤ 2√2/|Im λ| (the region's extent along the imaginary axis); its growth rate is
-    left to the accuracy cap ``dt_max``.  Used by ``dt = "auto"`` (:mod:`blfdsc_jax.runner`).
+    left to the accuracy cap ``dt_max``.  Used by ``dt = "auto"`` (:mod:`blfdsc_jax.sim.auto`).
     """
     mag = jnp.abs(lam)
     phi = jnp.clip(jnp.abs(jnp.angle(lam)), jnp.pi / 2, jnp.pi)

@@ -1,4 +1,4 @@
-"""Figures: the paper's Fig. 2 and Fig. 3 for one run (heatmaps of sweeps live in :mod:`heatmaps`).
+"""Figures: the paper's Fig. 2 and Fig. 3 for one run (heatmaps of sweeps live in :mod:`blfdsc_jax.study.heatmaps`).
 
 Only plotting modules import matplotlib (Agg backend, PNG files).
 """
@@ -17,7 +17,7 @@ ANGLE_LABELS = (r"roll $\phi$", r"pitch $\theta$", r"yaw $\psi$")
 ANGLE_SYMBOLS = (r"\phi", r"\theta", r"\psi")
 
 
-def _save(fig, path, dpi=130):
+def save_png(fig, path, dpi=130):
     """Write a PNG atomically (a crash never leaves a half-written figure) and close the figure."""
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
     tmp = path + ".tmp.png"
@@ -51,7 +51,7 @@ def _angle_panels(t, desired, other, what, color, title, path, subscript=""):
         ax.legend(loc="best", fontsize=8)
     axes[-1].set_xlabel("time t (s)")
     axes[0].set_title(title)
-    return _save(fig, path)
+    return save_png(fig, path)
 
 
 def simulation_figures(res, signals, out_dir: str, title: str = "") -> list[str]:
@@ -74,7 +74,7 @@ def simulation_figures(res, signals, out_dir: str, title: str = "") -> list[str]
     ax.set_zlabel("z (m)")
     ax.set_title("Fig. 2a: position tracking" + sub)
     ax.legend(loc="upper left")
-    paths.append(_save(fig, os.path.join(out_dir, "fig2a_position.png")))
+    paths.append(save_png(fig, os.path.join(out_dir, "fig2a_position.png")))
 
     # Fig. 2b: attitude tracking with the ±π/2 lines; Fig. 3a: filter tracking η_d vs η_c
     paths.append(_angle_panels(t, etad, x.eta, "actual", "C0", "Fig. 2b: attitude tracking" + sub,
@@ -91,5 +91,5 @@ def simulation_figures(res, signals, out_dir: str, title: str = "") -> list[str]
     ax.set_title("Fig. 3b: filter error (20)" + sub)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=9)
-    paths.append(_save(fig, os.path.join(out_dir, "fig3b_filter_error.png")))
+    paths.append(save_png(fig, os.path.join(out_dir, "fig3b_filter_error.png")))
     return paths

@@ -18,8 +18,8 @@ import matplotlib.patches as mpatches  # noqa: E402
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from .plotting import _save  # noqa: E402
-from .runner import STATUS  # noqa: E402
+from .figures import save_png  # noqa: E402
+from ..sim.config import STATUS  # noqa: E402
 
 REDUCE = ("all", "any", "mean", "min", "max")
 AXIS_LABELS = {
@@ -267,7 +267,7 @@ def heatmap(ds, metric: str, x: str, y: str, path: str, at=None, reduce=None, ti
     if legend:
         ax.legend(handles=legend, loc="upper center", bbox_to_anchor=(0.5, -0.13), ncol=min(4, len(legend)),
                   fontsize=8, frameon=False)
-    return _save(fig, path, dpi=120)
+    return save_png(fig, path, dpi=120)
 
 
 def line_plot(ds, metric: str, x: str, path: str, title_prefix: str = "") -> str:
@@ -289,7 +289,7 @@ def line_plot(ds, metric: str, x: str, path: str, title_prefix: str = "") -> str
     ax.set_title((title_prefix + ": " if title_prefix else "") + title, fontsize=9.5)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
-    return _save(fig, path, dpi=120)
+    return save_png(fig, path, dpi=120)
 
 
 def largest_passing(ds, along: str, require=("blf_held", "pitch_held")):
@@ -365,7 +365,7 @@ def largest_heatmap(ds, along: str, x: str, y: str, path: str, require=("blf_hel
                                       label="+ lower bound / unknown: next value numerically unresolved"),
                        mpatches.Patch(facecolor="#bdbdbd", label="fails already at the smallest value")],
               loc="upper center", bbox_to_anchor=(0.5, -0.13), ncol=2, fontsize=8, frameon=False)
-    return _save(fig, path, dpi=120)
+    return save_png(fig, path, dpi=120)
 
 
 def study_heatmaps(ds, out_dir: str, study=None) -> list[str]:

@@ -1,0 +1,146 @@
+"""``dt = "auto"``: batch-synchronous, stiffness-controlled RK4 steps, certified at every check.
+
+The lanes of a batch (one device shard) share one time grid; see :func:`batch_functions`.
+"""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from ..model import closed_loop, params as P
+from . import certificate, metrics, rk4
+from .carry import Carry, field, f_obs, initial
+from .config import AUTO_MIN_FRACTION, SimConfig
+from .rk4 import rk4_step
+
+
+class StepControl(NamedTuple):
+    """Step control of ``dt = "auto"``: one time grid per batch (per device shard).
+
+    ``t``, ``n``, ``h_last``, ``h_min`` have shape (1,) per shard; the rest are per lane.
+    """
+
+    t: Any  # the batch's time
+    n: Any  # steps taken (int32)
+    h_last: Any  # the last step taken (the one the next check certifies)
+    h_min: Any  # smallest step taken (the clipped last step excluded)
+    h_stab: Any  # per lane: largest stable step at the last spectral check (inf if not measured)
+    c2_ref: Any  # per lane: cos²θ at the last spectral check
+    t_stall: Any  # per lane: when the lane stalled (needed a step < AUTO_MIN_FRACTION dt_max), else inf
+
+
+def _cos2_theta(x):
+    return jnp.cos(x.eta[1]) ** 2
+
+
+def batch_functions(cfg: SimConfig):
+    """(init, advance, finalize) of ``dt = "auto"`` on a batch of lanes (leading axis).
+
+    The lanes of a batch share one time grid, so the reference is evaluated once per step as with a
+    fixed step.  Before each step the batch takes
+
+        h = min(dt_max, min over live lanes of safety · h_stab · min(1, cos²θ / cos²θ_check)),
+
+    ``h_stab`` being a lane's largest stable RK4 step on the spectrum of ∂f/∂x at the last check
+    (:func:`rk4.max_stable_step`) and the cos²θ ratio the attitude loop's stiffness
+    K_η/(I cos²θ) growing since (never credited when it falls; the next check does that); the last
+    step lands on the horizon.  Every check certifies, lane by lane, the step just taken and the one
+    about to be taken.  A lane that would need a step below ``AUTO_MIN_FRACTION · dt_max`` stalls:
+    its metrics freeze there, it no longer sets the step and it is ``numerically_unresolved``.
+    Dead lanes (events, NaN) never set the step, so they cannot slow or change the others.  The
+    step *is* shared: a lane's result depends on its batch-mates at the integrator-error level,
+    which is why a sweep groups lanes by the step they need (:func:`blfdsc_jax.study.engine.cell_order`).
+    """
+    ref = cfg.reference
+    dtype = jnp.dtype(cfg.dtype)
+    B = cfg.block
+    T = float(cfg.horizon)
+    dt_max, safety = float(cfg.dt_max), float(cfg.safety)
+    h_floor = dt_max * AUTO_MIN_FRACTION
+    t_avg_from = 0.75 * T
+    c = lambda v: jnp.asarray(v, dtype)  # noqa: E731
+
+    certify = jax.vmap(certificate.certify, in_axes=(0, 0, 0, None))  # every lane's spectrum, one step
+
+    def lane_init(p):
+        x0, k1, acc = initial(p, cfg, t_avg_from)
+        lam, ok = certificate.spectrum(acc, field(p, ref), c(0.0), x0)
+        return x0, k1, acc, lam, ok
+
+    def lane_step(x, k1, acc, p, t, h, t1):
+        x1 = rk4_step(field(p, ref), t, x, h, k1)
+        k1n, obs = f_obs(p, ref)(t1, x1)
+        return x1, k1n, metrics.update(acc, obs, t1, t_avg_from, p.gains.k_theta, weight=h)
+
+    def stab(lam, ok):
+        return jnp.where(ok, jax.vmap(rk4.max_stable_step)(lam), c(jnp.inf))
+
+    def plan(ctl, acc, x):
+        """(h, stalled lanes) for the next step of the batch."""
+        want = safety * ctl.h_stab * jnp.minimum(1.0, _cos2_theta(x) / ctl.c2_ref)
+        live = acc.alive & ~jnp.isfinite(ctl.t_stall)
+        stall = live & ~(want >= h_floor)  # also catches a NaN plan
+        h = jnp.minimum(c(dt_max), jnp.min(jnp.where(live & ~stall, want, c(jnp.inf))))
+        return h, stall
+
+    def init(p: P.Params) -> Carry:
+        x0, k1, acc, lam, ok = jax.vmap(lane_init)(p)
+        h_stab = stab(lam, ok)
+        ctl = StepControl(t=jnp.zeros((1,), dtype), n=jnp.zeros((1,), jnp.int32), h_last=jnp.zeros((1,), dtype),
+                          h_min=jnp.full((1,), jnp.inf, dtype), h_stab=h_stab, c2_ref=_cos2_theta(x0),
+                          t_stall=jnp.full_like(h_stab, jnp.inf))
+        h0, _ = plan(ctl, acc, x0)
+        acc = certify(acc, lam, ok, h0)  # the first step
+        return Carry(x0, k1, acc, None, ctl)
+
+    def advance(carry: Carry, p: P.Params, b_start, b_stop) -> Carry:
+        def step(cr, _):
+            x, k1, acc, ctl = cr
+            t = ctl.t[0]
+            want, stall = plan(ctl, acc, x)
+            moving = t < T
+            last = t + want * (1.0 + 1e-9) >= T  # a sliver below 1e-9 steps joins the last step
+            # past the horizon h = 0: x + 0·k = x, the same k1 and a zero-weight, repeated sample,
+            # so the rest of the block changes nothing (cheaper than selecting the old carry)
+            h = jnp.where(moving, jnp.where(last, T - t, want), 0.0)
+            t1 = jnp.where(moving & last, c(T), t + h)
+            acc = acc._replace(alive=acc.alive & ~stall)
+            x, k1, acc = jax.vmap(lane_step, in_axes=(0, 0, 0, 0, None, None, None))(x, k1, acc, p, t, h, t1)
+            ctl = ctl._replace(
+                t=t1[None], n=ctl.n + moving.astype(jnp.int32),
+                h_last=jnp.where(moving & ~last, h, ctl.h_last[0])[None],
+                h_min=jnp.where(moving & ~last, jnp.minimum(ctl.h_min[0], h), ctl.h_min[0])[None],
+                t_stall=jnp.where(stall, t, ctl.t_stall))
+            return (x, k1, acc, ctl), None
+
+        def block(b, cr: Carry) -> Carry:
+            n0 = cr.ctl.n[0]
+            (x, k1, acc, ctl), _ = jax.lax.scan(step, (cr.x, cr.k1, cr.acc, cr.ctl), None, length=B,
+                                                unroll=min(cfg.unroll, B))
+            moved = ctl.n[0] > n0
+            lam, ok = jax.vmap(lambda a, p, xx: certificate.spectrum(a, field(p, ref), ctl.t[0], xx))(acc, p, x)
+            ok = ok & moved
+            h_stab = jnp.where(ok, stab(lam, ok), ctl.h_stab)
+            ctl = ctl._replace(h_stab=h_stab, c2_ref=jnp.where(ok, _cos2_theta(x), ctl.c2_ref))
+            h_next, _ = plan(ctl, acc, x)
+            acc = certify(certify(acc, lam, ok, ctl.h_last[0]), lam, ok & (ctl.t[0] < T), h_next)
+            return Carry(x, k1, acc, None, ctl)
+
+        return jax.lax.fori_loop(b_start, b_stop, block, carry)
+
+    def finalize(carry: Carry, p: P.Params):
+        ctl = carry.ctl
+        n_lanes = ctl.h_stab.shape[0]
+        per_lane = lambda v: jnp.broadcast_to(v[0], (n_lanes,))  # noqa: E731
+        h_min = jnp.where(jnp.isfinite(ctl.h_min), ctl.h_min, ctl.t)  # a one-step run
+        lane = StepControl(t=per_lane(ctl.t), n=per_lane(ctl.n), h_last=per_lane(ctl.h_last),
+                           h_min=per_lane(h_min), h_stab=ctl.h_stab, c2_ref=ctl.c2_ref, t_stall=ctl.t_stall)
+        fin = jax.vmap(lambda acc, x, p, ctl: metrics.finalize(acc, closed_loop.as_arrays(x), p, cfg, ctl))
+        return fin(carry.acc, carry.x, p, lane), None
+
+    return init, advance, finalize
+
+

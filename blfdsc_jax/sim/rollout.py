@@ -1,0 +1,237 @@
+"""The public rollout API: canonical parameters in, per-lane metrics out (NumPy).
+
+>>> import numpy as np, blfdsc_jax as bj
+>>> res = bj.rollout({"k_zeta": np.array([5.0, 10.0])}, preset="paper", horizon=1.0)  # doctest: +SKIP
+>>> res["final_position_error"].shape                                                   # doctest: +SKIP
+(2,)
+
+The batch axis appears only here: the lanes are flattened, split over devices
+(:mod:`.devices`), run through one compiled program (:func:`.schemes.compiled`) and reshaped back.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import Any, Callable, Mapping
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..model import closed_loop, params as P
+from ..model.closed_loop import State
+from ..model.references import Reference, get_reference
+from . import certificate, rk4
+from .carry import field, initial
+from .config import (DEFAULT_CHECK_EVERY, DEFAULT_DT, DEFAULT_DT_MAX, DEFAULT_HORIZON, SimConfig, make_config)
+from .devices import lane_devices, lane_sharding, split_plan
+from .schemes import compiled
+
+
+class Result(dict):
+    """Per-lane metrics (name → NumPy array of the batch shape, vectors with a trailing 3).
+
+    Attributes: ``config`` (:class:`SimConfig`), ``params`` (canonical name → array),
+    ``batch_shape``, ``t`` and ``trajectory`` (a :class:`State` of arrays batch + (n, 3)) when
+    recorded, ``wall_s``.
+    """
+
+    config: SimConfig
+    params: dict
+    batch_shape: tuple
+    t: Any = None
+    trajectory: Any = None
+
+
+def lanes_from(values: Mapping[str, Any] | P.Params | None, preset: str | None):
+    """Resolve user parameters into broadcast canonical arrays and their batch shape."""
+    if isinstance(values, P.Params):
+        values = P.from_params(values)
+    res = P.broadcast(P.resolve(values, preset=preset))
+    return res, P.batch_shape(res)
+
+
+def run_flat(flat: Mapping[str, np.ndarray], cfg: SimConfig, progress: Callable | None = None,
+             segment_s: float = 2.0, devices=None):
+    """Run N lanes given flat canonical arrays (leading axis N); returns (metrics, traj) as NumPy.
+
+    The blocks are advanced in segments sized to about ``segment_s`` seconds of wall time;
+    ``progress(blocks_done, n_blocks)`` is called after each.  Segmenting never changes results.
+
+    ``devices``: a sequence of JAX devices, a count of local devices, or None for all local devices
+    (:func:`blfdsc_jax.devices.lane_devices`).  The lanes are split evenly over them (padded with
+    copies of the last lane, whose results are dropped).  Where a lane lands changes its result by
+    round-off only (measured ≤ 6e-14 absolute on the paper case, 1 vs 2 host devices), as the batch
+    size does: XLA vectorises a lane axis of 8 differently from one of 512 (≤ 1e-15 relative).  A
+    lane axis of size 1 is compiled as a degenerate one (different fusion, hence different FMA
+    contraction), so every device gets at least two lanes and a single lane runs as two copies.
+    """
+    import time as _time
+
+    devs = lane_devices(devices)
+    n_lanes = len(next(iter(flat.values())))
+    used, per = split_plan(n_lanes, len(devs))
+    devs = devs[:used]
+    total = used * per
+    if total > n_lanes:
+        idx = np.minimum(np.arange(total), n_lanes - 1)
+        flat = {k: np.asarray(v)[idx] for k, v in flat.items()}
+    p = P.to_params(flat, dtype=jnp.dtype(cfg.dtype))
+    if used > 1:
+        p = jax.device_put(p, lane_sharding(devs))
+    init, advance, finalize = compiled(cfg, devs if used > 1 else None)
+    carry = init(p)
+    if cfg.auto:  # progress in thousandths of the horizon (the slowest device's time)
+        total, done_blocks, seg = 1000, 0, 1
+        while True:
+            t0 = _time.perf_counter()
+            carry = advance(carry, p, jnp.int32(done_blocks), jnp.int32(done_blocks + seg))
+            t_now = float(np.min(np.asarray(carry.ctl.t)))
+            el = _time.perf_counter() - t0
+            done_blocks += seg
+            if t_now >= cfg.horizon:
+                break
+            if progress is not None:
+                progress(min(total - 1, int(1000 * t_now / cfg.horizon)), total)
+            if el > 0:
+                seg = max(1, int(seg * segment_s / el))
+        if progress is not None:
+            progress(total, total)
+    else:
+        done, seg = 0, 1
+        while done < cfg.n_blocks:
+            stop = min(cfg.n_blocks, done + seg)
+            t0 = _time.perf_counter()
+            carry = advance(carry, p, jnp.int32(done), jnp.int32(stop))
+            jax.block_until_ready(carry.x)
+            el = _time.perf_counter() - t0
+            n_done = stop - done
+            done = stop
+            if progress is not None:
+                progress(done, cfg.n_blocks)
+            if el > 0:  # next segment sized from this one's rate (the first includes compilation)
+                seg = max(1, min(cfg.n_blocks, int(n_done * segment_s / el)))
+    out, traj = finalize(carry, p)
+    out = jax.tree_util.tree_map(lambda a: np.asarray(a)[:n_lanes], out)
+    traj = None if traj is None else jax.tree_util.tree_map(lambda a: np.asarray(a)[:n_lanes], traj)
+    return out, traj
+
+
+def rollout(params: Mapping[str, Any] | P.Params | None = None, *, preset: str | None = "paper",
+            horizon: float = DEFAULT_HORIZON, dt: float = DEFAULT_DT, reference="involute",
+            dtype="float64", check_every: int = DEFAULT_CHECK_EVERY, record: bool = False,
+            unroll: int = 1, devices=None, dt_max: float = DEFAULT_DT_MAX) -> Result:
+    """Run a batch of closed-loop rollouts and return their per-lane metrics.
+
+    ``params`` maps canonical names (see :mod:`blfdsc_jax.model.params`) to scalars or arrays; all
+    arrays broadcast together into the batch shape (``K_eta``/``A_eta`` take a trailing axis of 3
+    or one value).  Names left out take the ``preset``'s values.  No validation error is raised
+    for an individual lane: invalid lanes come back with ``config_valid = False`` and
+    ``status = "invalid_config"`` (see :data:`STATUS`); a NaN in one lane never touches another.
+    ``devices`` (all local devices by default) spreads the lanes, see :func:`run_flat`; it changes
+    results by round-off only.  ``dt="auto"`` lets every lane pick its own step from the closed
+    loop's stiffness, at most ``dt_max`` (:class:`SimConfig`); the ``n_steps`` and ``min_dt``
+    metrics say what it took.
+    """
+    import time
+
+    cfg = make_config(horizon=horizon, dt=dt, reference=reference, check_every=check_every, record=record,
+                      dtype=dtype, unroll=unroll, dt_max=dt_max)
+    values, shape = lanes_from(params, preset)
+    n = int(np.prod(shape)) if shape else 1
+    flat = {k: np.reshape(v, (n,) + ((3,) if k in P.VECTOR_NAMES else ())) for k, v in values.items()}
+    t0 = time.perf_counter()
+    out, traj = run_flat(flat, cfg, devices=devices)
+    wall = time.perf_counter() - t0
+    res = Result({k: np.reshape(a, shape + a.shape[1:]) for k, a in out.items()})
+    res.config, res.params, res.batch_shape, res.wall_s = cfg, dict(values), shape, wall
+    if traj is not None:
+        res.trajectory = State(*(np.reshape(a, shape + a.shape[1:]) for a in traj))
+        res.t = np.arange(cfg.n_blocks + 1) * cfg.block * cfg.step
+    return res
+
+
+@functools.lru_cache(maxsize=8)
+def _initial_step_fn(reference: Reference, dtype: str):
+    def one(p):
+        x0, _, acc = initial(p, make_config(reference=reference, dtype=dtype), 1.0)
+        lam, ok = certificate.spectrum(acc, field(p, reference), jnp.asarray(0.0, dtype), x0)
+        return jnp.where(ok, rk4.max_stable_step(lam), jnp.nan)
+
+    return jax.jit(jax.vmap(one))
+
+
+def initial_stable_step(flat: Mapping[str, np.ndarray], reference="involute", dtype="float64",
+                        batch: int = 1024) -> np.ndarray:
+    """Largest stable RK4 step at t = 0 of each lane (NaN where it cannot be measured).
+
+    What a ``dt = "auto"`` sweep groups its cells by (:func:`blfdsc_jax.study.engine.cell_order`); runs in
+    batches of ``batch`` lanes (the last padded) so that one compilation serves any grid.
+    """
+    ref = get_reference(reference)
+    fn = _initial_step_fn(ref, str(dtype))
+    n = len(next(iter(flat.values())))
+    out = np.empty(n)
+    for lo in range(0, n, batch):
+        idx = np.minimum(np.arange(lo, lo + batch), n - 1)
+        p = P.to_params({k: np.asarray(v)[idx] for k, v in flat.items()}, dtype=jnp.dtype(dtype))
+        out[lo:lo + batch] = np.asarray(fn(p))[: min(batch, n - lo)]
+    return out
+
+
+def initial_pitch_error(params: Mapping[str, Any] | None = None, *, preset: str | None = "paper",
+                        reference="involute") -> np.ndarray:
+    """|e_θ(0)| = |θ_d(0) − θ(0)| (η_c(0) = η_d(0)) for each lane; must be < k_θ."""
+    values, shape = lanes_from(params, preset)
+    ref = get_reference(reference)
+    p = P.to_params(values)
+
+    def one(p):
+        x0 = closed_loop.initial_state(p, ref)
+        return jnp.abs(x0.eta_c[1] - x0.eta[1])
+
+    fn = one
+    for _ in shape:
+        fn = jax.vmap(fn)
+    return np.asarray(fn(p))
+
+
+def validate_single(values: Mapping[str, np.ndarray], reference="involute") -> None:
+    """Raise :class:`ParameterError` for the first rule a single run breaks (MODEL.md, issue rules)."""
+    problem = P.first_problem(values)
+    if problem:
+        got = None
+        name = problem.split()[0]
+        if name in values:
+            got = np.asarray(values[name]).tolist()
+        raise P.ParameterError(problem + (f", got {got}" if got is not None else ""))
+    e0 = float(np.max(initial_pitch_error(values, preset=None, reference=reference)))
+    kt = float(np.min(values["k_theta"]))
+    if not e0 < kt:
+        raise P.ParameterError(
+            f"k_theta must exceed the initial pitch error |e_theta(0)| = |theta_d(0) - theta0| = {e0:.4g} "
+            f"(barrier constraint |e_theta(0)| < k_theta), got k_theta = {kt:.4g}")
+
+
+
+def trajectory_signals(res: Result) -> dict[str, np.ndarray]:
+    """Signals derived from a recorded single-lane trajectory: ζ_d, η_d, e_η, η̃ (for Figs. 2-3).
+
+    ``res`` must come from :func:`rollout` with ``record=True`` and a scalar batch shape.
+    """
+    if res.trajectory is None:
+        raise ValueError("trajectory_signals needs rollout(..., record=True)")
+    if res.batch_shape:
+        raise ValueError("trajectory_signals takes a single-lane result")
+    cfg = res.config
+    p = P.to_params(res.params, dtype=jnp.dtype(cfg.dtype))
+    ref = cfg.reference
+    t = jnp.asarray(res.t, cfg.dtype)
+    x = State(*(jnp.asarray(a, cfg.dtype) for a in res.trajectory))
+
+    def one(t, x):
+        tm = closed_loop.terms(t, x, p, ref)
+        return dict(zeta_d=tm.zeta_d, eta_d=tm.eta_d, e_eta=tm.e_eta, eta_tilde=tm.eta_d - x.eta_c, T_d=tm.T_d)
+
+    return jax.tree_util.tree_map(np.asarray, jax.jit(jax.vmap(one))(t, x))
+
