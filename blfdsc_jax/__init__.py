@@ -9,12 +9,18 @@ metrics, certificate, devices, rollouts) → :mod:`.study` (study files, sweeps,
 
 Importing the package enables JAX's 64-bit mode: float64 is the default precision of every
 documented entry point (the attitude loop is stiff and the barrier sensitive); pass
-``dtype="float32"`` to opt out per call.
+``dtype="float32"`` to opt out per call.  It also switches on JAX's persistent compilation cache
+(:mod:`blfdsc_jax.cache`; ``BLFDSC_NO_CACHE=1`` turns it off), so a program compiles once per machine.
 """
 
 import jax
 
 jax.config.update("jax_enable_x64", True)
+
+from . import cache as _cache  # noqa: E402
+
+COMPILATION_CACHE = _cache.enable()
+"""The persistent compilation cache's directory (None when off); see :mod:`blfdsc_jax.cache`."""
 
 from .provenance import __version__  # noqa: E402
 

@@ -5,7 +5,6 @@ Imports nothing from the package (it is read by the sweep engine, the datasets a
 
 from __future__ import annotations
 
-import functools
 import hashlib
 import os
 
@@ -15,12 +14,13 @@ __version__ = "0.1.0"
 PACKAGE_DIR = os.path.dirname(os.path.abspath(__file__))
 
 
-@functools.lru_cache(maxsize=1)
 def source_hash(length: int = 16) -> str:
     """sha256 over every ``*.py`` file of the package (relative path and contents), hex prefix.
 
     Any edit of the model, a scheme or a metric changes it; comments and docstrings do too (a
     conservative identity: a resumed sweep recomputes rather than risk mixing two simulators).
+    Not cached: reading the ~40 files takes about a millisecond, and a long-running process (the
+    benchmark driver) must see an edit made while it runs.
     """
     h = hashlib.sha256()
     for root, dirs, files in os.walk(PACKAGE_DIR):

@@ -1,10 +1,19 @@
+import atexit
 import os
+import shutil
 import sys
+import tempfile
 
 import pytest
 
-import blfdsc_jax  # noqa: F401  (enables float64)
-from blfdsc_jax.sim.devices import use_cpu_devices
+# A cold, private compilation cache for this session (blfdsc_jax.cache), set before the package is
+# imported; subprocesses inherit it, so a program compiled by one test is loaded by the next.
+if "BLFDSC_TEST_KEEP_CACHE" not in os.environ:
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = tempfile.mkdtemp(prefix="blfdsc-test-jax-cache-")
+    atexit.register(shutil.rmtree, os.environ["JAX_COMPILATION_CACHE_DIR"], True)
+
+import blfdsc_jax  # noqa: E402,F401  (enables float64)
+from blfdsc_jax.sim.devices import use_cpu_devices  # noqa: E402
 
 # The suite runs on two host devices, as the CLI does on this project's 2-core machines, so every
 # batched rollout below goes through the sharded path; test_devices.py compares it with one device.

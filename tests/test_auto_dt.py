@@ -45,8 +45,6 @@ def test_stalled_and_dead_lanes_neither_set_the_step_nor_change_the_others():
 def test_auto_config_is_checked():
     with pytest.raises(ParameterError, match="dt_max must be > 0"):
         bj.rollout({}, horizon=1.0, dt="auto", dt_max=-1.0)
-    with pytest.raises(ParameterError, match="cannot record a trajectory"):
-        bj.rollout({}, horizon=1.0, dt="auto", record=True)
     with pytest.raises(ParameterError, match="dt must be a number or 'auto'"):
         bj.rollout({}, horizon=1.0, dt="fast")
 
@@ -71,10 +69,19 @@ def test_auto_sweep_groups_cells_and_returns_them_in_grid_order(tmp_path):
     assert steps[1:].max() < steps[0].min()  # the calm cells ran with fewer steps than the theta0 = 1.2 ones
 
 
+def test_auto_records_per_lane_sample_times():
+    """With dt = "auto" a lane records at the first step point at or after each grid time."""
+    r = bj.rollout({"theta0": np.array([0.0, 1.2])}, preset="paper", horizon=0.1, dt="auto", record=True,
+                   record_every=0.01)
+    assert r.t.shape == (2, 11) and r.trajectory.eta.shape == (2, 11, 3)
+    grid = np.arange(11) * 0.01
+    assert np.all(r.t >= grid - 1e-12) and np.all(r.t - grid < 2.5e-4 + 1e-12)  # within one step (<= dt_max)
+    np.testing.assert_allclose(r.t[:, -1], 0.1)
+    np.testing.assert_allclose(r.trajectory.zeta[:, -1], r["final_zeta"])
+
+
 def test_cli_dt_auto(capsys):
     from blfdsc_jax.cli import main
 
-    assert main(["simulate", "--dt", "auto", "--plot", "somewhere"]) == 2
-    assert capsys.readouterr().err.strip() == "blfdsc: error: --plot needs a fixed --dt (dt auto's sample times differ per lane)"
     assert main(["simulate", "--dt", "auto", "--dt-max", "0"]) == 2
     assert capsys.readouterr().err.strip() == "blfdsc: error: dt_max must be > 0, got '0'"

@@ -102,3 +102,17 @@ def test_both_cores_and_dt_auto_rows(quick):
     for m in modes:
         assert _positive(m["lane_steps_per_s"]) and _positive(m["s_per_10s_rollout"]) and m["resolved"], m
     assert "## 0. Both cores and fewer steps" in cp.stdout
+
+
+def test_package_entry_point_and_lazy_imports():
+    """`python -m benchmarks` is the same command line; importing the suite pulls in no NumPy / JAX
+    (the driver must pin itself and set the thread environment before they load)."""
+    cp = subprocess.run([sys.executable, "-m", "benchmarks", "--help"], capture_output=True, text=True, timeout=120,
+                        cwd=REPO)
+    assert cp.returncode == 0, cp.stderr[-2000:]
+    for opt in ("--quick", "--out", "--cores", "--no-peers"):
+        assert opt in cp.stdout, opt
+    code = ("import sys, benchmarks.suite; "
+            "sys.exit(sorted(m for m in ('numpy', 'jax', 'blfdsc_jax') if m in sys.modules) or 0)")
+    cp = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=REPO)
+    assert cp.returncode == 0, cp.stderr[-2000:]

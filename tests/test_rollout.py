@@ -94,8 +94,9 @@ def test_float32_is_selectable_and_close():
 def test_recorded_trajectory_and_signals():
     from blfdsc_jax.sim.rollout import trajectory_signals
 
-    r = bj.rollout(record=True, check_every=100, **SHORT)
+    r = bj.rollout(record=True, record_every=0.0025, **SHORT)
     assert r.t.shape == (21,) and r.trajectory.zeta.shape == (21, 3)
+    np.testing.assert_allclose(r.t, np.arange(21) * 0.0025, atol=1e-12)
     np.testing.assert_allclose(r.trajectory.zeta[-1], r["final_zeta"])
     sig = trajectory_signals(r)
     np.testing.assert_allclose(sig["eta_d"][0], r.trajectory.eta_c[0])  # η_c(0) = η_d(0)

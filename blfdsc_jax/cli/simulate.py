@@ -34,8 +34,6 @@ def run(args) -> int:
     dt = "auto" if args.dt == "auto" else parse_time("dt", args.dt, C.DEFAULT_DT)
     dt_max = parse_time("dt_max", args.dt_max, C.DEFAULT_DT_MAX)
     C.validate_time(horizon, dt, dt_max)
-    if dt == "auto" and args.plot is not None:
-        raise UsageError("--plot needs a fixed --dt (dt auto's sample times differ per lane)")
     ref = args.reference or "involute"
     from ..model.references import get_reference
 
@@ -53,7 +51,7 @@ def run(args) -> int:
         print(f"simulating {horizon:g} s at {at} ({steps}, {args.dtype}); "
               "the first call compiles (10-30 s)...", file=sys.stderr, flush=True)
     res = R.rollout(values, preset=None, horizon=horizon, dt=dt, dt_max=dt_max, reference=ref, dtype=args.dtype,
-                    record=record, check_every=40 if record else C.DEFAULT_CHECK_EVERY)
+                    record=record)
     plots = []
     if record:
         from ..study import figures

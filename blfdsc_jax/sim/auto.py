@@ -10,10 +10,10 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from ..model import closed_loop, params as P
-from . import certificate, metrics, rk4
+from ..model import params as P
+from . import certificate, metrics, record, rk4
 from .carry import Carry, field, f_obs, initial
-from .config import AUTO_MIN_FRACTION, SimConfig
+from .config import AUTO_MIN_FRACTION, Program, Timing
 from .rk4 import rk4_step
 
 
@@ -36,7 +36,7 @@ def _cos2_theta(x):
     return jnp.cos(x.eta[1]) ** 2
 
 
-def batch_functions(cfg: SimConfig):
+def batch_functions(prog: Program):
     """(init, advance, finalize) of ``dt = "auto"`` on a batch of lanes (leading axis).
 
     The lanes of a batch share one time grid, so the reference is evaluated once per step as with a
@@ -53,94 +53,92 @@ def batch_functions(cfg: SimConfig):
     Dead lanes (events, NaN) never set the step, so they cannot slow or change the others.  The
     step *is* shared: a lane's result depends on its batch-mates at the integrator-error level,
     which is why a sweep groups lanes by the step they need (:func:`blfdsc_jax.study.engine.cell_order`).
+
+    The spectrum is measured at the start of every block of ``B`` steps (t = 0 included); the
+    driver runs one more block once the batch has reached the horizon, which certifies the last
+    step (:func:`blfdsc_jax.sim.rollout.run_flat`).
     """
-    ref = cfg.reference
-    dtype = jnp.dtype(cfg.dtype)
-    B = cfg.block
-    T = float(cfg.horizon)
-    dt_max, safety = float(cfg.dt_max), float(cfg.safety)
-    h_floor = dt_max * AUTO_MIN_FRACTION
-    t_avg_from = 0.75 * T
+    ref = prog.reference
+    dtype = jnp.dtype(prog.dtype)
+    B = prog.block
+    safety = float(prog.safety)
     c = lambda v: jnp.asarray(v, dtype)  # noqa: E731
 
     certify = jax.vmap(certificate.certify, in_axes=(0, 0, 0, None))  # every lane's spectrum, one step
 
-    def lane_init(p):
-        x0, k1, acc = initial(p, cfg, t_avg_from)
-        lam, ok = certificate.spectrum(acc, field(p, ref), c(0.0), x0)
-        return x0, k1, acc, lam, ok
-
-    def lane_step(x, k1, acc, p, t, h, t1):
+    def lane_step(x, k1, acc, rec, p, t, h, t1, tm: Timing):
         x1 = rk4_step(field(p, ref), t, x, h, k1)
         k1n, obs = f_obs(p, ref)(t1, x1)
-        return x1, k1n, metrics.update(acc, obs, t1, t_avg_from, p.gains.k_theta, weight=h)
+        acc = metrics.update(acc, obs, x1, t1, 0.75 * tm.horizon, p.gains.k_theta, weight=h)
+        return x1, k1n, acc, record.take(rec, t1, x1, tm.record_every, tm.horizon, acc.alive & (h > 0))
 
     def stab(lam, ok):
         return jnp.where(ok, jax.vmap(rk4.max_stable_step)(lam), c(jnp.inf))
 
-    def plan(ctl, acc, x):
+    def plan(ctl, acc, x, tm: Timing):
         """(h, stalled lanes) for the next step of the batch."""
         want = safety * ctl.h_stab * jnp.minimum(1.0, _cos2_theta(x) / ctl.c2_ref)
         live = acc.alive & ~jnp.isfinite(ctl.t_stall)
-        stall = live & ~(want >= h_floor)  # also catches a NaN plan
-        h = jnp.minimum(c(dt_max), jnp.min(jnp.where(live & ~stall, want, c(jnp.inf))))
+        stall = live & ~(want >= tm.dt * AUTO_MIN_FRACTION)  # also catches a NaN plan
+        h = jnp.minimum(tm.dt, jnp.min(jnp.where(live & ~stall, want, c(jnp.inf))))
         return h, stall
 
-    def init(p: P.Params) -> Carry:
-        x0, k1, acc, lam, ok = jax.vmap(lane_init)(p)
-        h_stab = stab(lam, ok)
+    def init(p: P.Params, tm: Timing) -> Carry:
+        x0, k1, acc, rec = jax.vmap(lambda p: initial(p, ref, dtype, 0.75 * tm.horizon, prog.n_record))(p)
+        n_lanes = acc.alive.shape[0]
         ctl = StepControl(t=jnp.zeros((1,), dtype), n=jnp.zeros((1,), jnp.int32), h_last=jnp.zeros((1,), dtype),
-                          h_min=jnp.full((1,), jnp.inf, dtype), h_stab=h_stab, c2_ref=_cos2_theta(x0),
-                          t_stall=jnp.full_like(h_stab, jnp.inf))
-        h0, _ = plan(ctl, acc, x0)
-        acc = certify(acc, lam, ok, h0)  # the first step
-        return Carry(x0, k1, acc, None, ctl)
+                          h_min=jnp.full((1,), jnp.inf, dtype), h_stab=jnp.full((n_lanes,), jnp.inf, dtype),
+                          c2_ref=_cos2_theta(x0), t_stall=jnp.full((n_lanes,), jnp.inf, dtype))
+        return Carry(x0, k1, acc, rec, ctl)
 
-    def advance(carry: Carry, p: P.Params, b_start, b_stop) -> Carry:
+    def advance(carry: Carry, p: P.Params, tm: Timing, b_start, b_stop) -> Carry:
+        T = tm.horizon
+
         def step(cr, _):
-            x, k1, acc, ctl = cr
+            x, k1, acc, rec, ctl = cr
             t = ctl.t[0]
-            want, stall = plan(ctl, acc, x)
+            want, stall = plan(ctl, acc, x, tm)
             moving = t < T
             last = t + want * (1.0 + 1e-9) >= T  # a sliver below 1e-9 steps joins the last step
             # past the horizon h = 0: x + 0·k = x, the same k1 and a zero-weight, repeated sample,
             # so the rest of the block changes nothing (cheaper than selecting the old carry)
             h = jnp.where(moving, jnp.where(last, T - t, want), 0.0)
-            t1 = jnp.where(moving & last, c(T), t + h)
+            t1 = jnp.where(moving & last, T, t + h)
             acc = acc._replace(alive=acc.alive & ~stall)
-            x, k1, acc = jax.vmap(lane_step, in_axes=(0, 0, 0, 0, None, None, None))(x, k1, acc, p, t, h, t1)
+            x, k1, acc, rec = jax.vmap(lane_step, in_axes=(0, 0, 0, 0, 0, None, None, None, None))(
+                x, k1, acc, rec, p, t, h, t1, tm)
             ctl = ctl._replace(
                 t=t1[None], n=ctl.n + moving.astype(jnp.int32),
-                h_last=jnp.where(moving & ~last, h, ctl.h_last[0])[None],
+                h_last=jnp.where(moving & ~last, h, ctl.h_last[0])[None],  # the clipped last step is not a plan
                 h_min=jnp.where(moving & ~last, jnp.minimum(ctl.h_min[0], h), ctl.h_min[0])[None],
                 t_stall=jnp.where(stall, t, ctl.t_stall))
-            return (x, k1, acc, ctl), None
+            return (x, k1, acc, rec, ctl), None
+
+        def steps(cr: Carry) -> Carry:
+            (x, k1, acc, rec, ctl), _ = jax.lax.scan(step, tuple(cr), None, length=B, unroll=min(prog.unroll, B))
+            return Carry(x, k1, acc, rec, ctl)
 
         def block(b, cr: Carry) -> Carry:
-            n0 = cr.ctl.n[0]
-            (x, k1, acc, ctl), _ = jax.lax.scan(step, (cr.x, cr.k1, cr.acc, cr.ctl), None, length=B,
-                                                unroll=min(cfg.unroll, B))
-            moved = ctl.n[0] > n0
-            lam, ok = jax.vmap(lambda a, p, xx: certificate.spectrum(a, field(p, ref), ctl.t[0], xx))(acc, p, x)
-            ok = ok & moved
-            h_stab = jnp.where(ok, stab(lam, ok), ctl.h_stab)
-            ctl = ctl._replace(h_stab=h_stab, c2_ref=jnp.where(ok, _cos2_theta(x), ctl.c2_ref))
-            h_next, _ = plan(ctl, acc, x)
-            acc = certify(certify(acc, lam, ok, ctl.h_last[0]), lam, ok & (ctl.t[0] < T), h_next)
-            return Carry(x, k1, acc, None, ctl)
+            ctl, acc, x = cr.ctl, cr.acc, cr.x
+            t = ctl.t[0]
+            lam, ok = jax.vmap(lambda a, p, xx: certificate.spectrum(a, field(p, ref), t, xx))(acc, p, x)
+            ctl = ctl._replace(h_stab=jnp.where(ok, stab(lam, ok), ctl.h_stab),
+                               c2_ref=jnp.where(ok, _cos2_theta(x), ctl.c2_ref))
+            h_next, _ = plan(ctl, acc, x, tm)
+            # the step that led here and the one about to be taken, on this spectrum
+            acc = certify(certify(acc, lam, ok & (ctl.h_last[0] > 0), ctl.h_last[0]), lam, ok & (t < T), h_next)
+            cr = Carry(x, cr.k1, acc, cr.rec, ctl)
+            # t is one number per device shard (never batched), so this is a real branch
+            return jax.lax.cond(t < T, steps, lambda cr: cr, cr)
 
         return jax.lax.fori_loop(b_start, b_stop, block, carry)
 
-    def finalize(carry: Carry, p: P.Params):
+    def finalize(carry: Carry, p: P.Params, tm: Timing):
         ctl = carry.ctl
         n_lanes = ctl.h_stab.shape[0]
         per_lane = lambda v: jnp.broadcast_to(v[0], (n_lanes,))  # noqa: E731
         h_min = jnp.where(jnp.isfinite(ctl.h_min), ctl.h_min, ctl.t)  # a one-step run
-        lane = StepControl(t=per_lane(ctl.t), n=per_lane(ctl.n), h_last=per_lane(ctl.h_last),
-                           h_min=per_lane(h_min), h_stab=ctl.h_stab, c2_ref=ctl.c2_ref, t_stall=ctl.t_stall)
-        fin = jax.vmap(lambda acc, x, p, ctl: metrics.finalize(acc, closed_loop.as_arrays(x), p, cfg, ctl))
-        return fin(carry.acc, carry.x, p, lane), None
+        fin = jax.vmap(lambda acc, p, n, h, stalled: metrics.finalize(acc, p, ref, n, h, stalled))
+        return fin(carry.acc, p, per_lane(ctl.n), per_lane(h_min), jnp.isfinite(ctl.t_stall)), carry.rec
 
     return init, advance, finalize
-
-

@@ -12,17 +12,17 @@ import jax.numpy as jnp
 
 from ..model import closed_loop
 from ..model.closed_loop import State
-from . import metrics
+from . import metrics, record
 
 
 class Carry(NamedTuple):
-    """What passes between chunks of blocks: state, FSAL derivative, accumulators, trajectory buffer."""
+    """What passes between calls of ``advance``: state, FSAL derivative, accumulators, trajectory."""
 
     x: State  # Vec3 form (closed_loop.as_vec3): 21 scalars per lane
-    k1: State  # Vec3 form
+    k1: State  # Vec3 form: f(t, x), reused as the next step's first stage
     acc: metrics.Acc
-    traj: Any  # State of (n_blocks + 1, 3) arrays when recording, else None
-    ctl: Any = None  # StepControl with dt = "auto", else None
+    rec: Any  # record.Record when recording, else None
+    ctl: Any = None  # the scheme's own step control (auto.StepControl), else None
 
 
 def field(p, ref):
@@ -39,15 +39,12 @@ def f_obs(p, ref):
     return f_obs
 
 
-def initial(p, cfg, t_avg_from):
-    """State (Vec3 form), its derivative and the accumulators after the t = 0 sample."""
-    ref, dtype = cfg.reference, jnp.dtype(cfg.dtype)
+def initial(p, ref, dtype, t_avg_from, n_record: int = 0):
+    """State (Vec3 form), its derivative, the accumulators after the t = 0 sample, and the
+    trajectory buffer (``n_record`` samples; None for 0)."""
     x0 = closed_loop.as_vec3(closed_loop.initial_state(p, ref))  # integrated as 21 scalars
     t0 = jnp.asarray(0.0, dtype)
-    tm = closed_loop.terms(t0, x0, p, ref)
-    k1 = closed_loop.derivative(x0, tm, p)
-    obs0 = metrics.observe(t0, x0, tm, p, ref)
-    acc = metrics.update(metrics.init(obs0, dtype), obs0, t0, t_avg_from, p.gains.k_theta)
-    return x0, k1, acc
-
-
+    k1, obs0 = f_obs(p, ref)(t0, x0)
+    acc = metrics.update(metrics.init(obs0, x0, dtype), obs0, x0, t0, t_avg_from, p.gains.k_theta)
+    rec = record.start(x0, n_record, dtype) if n_record else None
+    return x0, k1, acc, rec

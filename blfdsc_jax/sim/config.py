@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Any, NamedTuple
 
 import jax.numpy as jnp
 import numpy as np
@@ -25,6 +26,9 @@ Zero in exact arithmetic for a stable step; 1e-9 absorbs eigenvalue round-off (f
 21×21 Jacobian with entries up to ~1e5) without admitting a growth that matters over 1e6 steps
 (1e6 · 1e-9 = 1e-3 relative)."""
 
+SCHEMES = ("rk4",)
+"""Step schemes: ``rk4`` (classical RK4, fixed step or ``dt = "auto"``)."""
+
 STATUS = ("ok", "barrier_breached", "filter_escaped", "pitch_exceeded", "numerically_unresolved", "invalid_config")
 """Codes of the ``status`` metric, in order."""
 
@@ -39,38 +43,76 @@ AUTO_MIN_FRACTION = 1e-3
 reported ``numerically_unresolved`` (``stalled``), instead of running for ever."""
 
 
+RECORD_SAMPLES = 1001
+"""Trajectory samples kept by ``record=True`` unless ``record_every`` is given: the horizon in 1000
+intervals (a fixed count keeps one compiled program for every horizon)."""
+
+
+@dataclass(frozen=True)
+class Program:
+    """What the compiled program depends on (hashable; keys :func:`blfdsc_jax.sim.schemes.compiled`).
+
+    Everything else of a :class:`SimConfig` (horizon, steps, tolerances) is passed to the program
+    as traced numbers (:class:`Timing`), so one compilation serves every horizon and step.
+    """
+
+    scheme: str
+    auto: bool
+    reference: Reference
+    block: int
+    dtype: str
+    unroll: int
+    safety: float
+    n_record: int  # 0: no trajectory
+
+
+class Timing(NamedTuple):
+    """A run's times and counts, traced (replicated over lanes and devices)."""
+
+    horizon: Any  # s
+    dt: Any  # s: the fixed step taken, or dt_max with dt = "auto"
+    n_steps: Any  # int32: steps of a fixed-step run (0 with dt = "auto")
+    record_every: Any  # s: spacing of the recorded samples (0 when not recording)
+
+
 @dataclass(frozen=True)
 class SimConfig:
-    """Static simulation settings (loop lengths, method choices): changing one recompiles.
+    """Simulation settings: the scheme and its step, the horizon, the reference, precision.
 
-    ``dt`` is a fixed RK4 step (rounded down so that horizon/dt is a whole number of blocks) or
+    ``dt`` is a fixed RK4 step (rounded down so that horizon/dt is a whole number of steps) or
     ``"auto"``: each batch steps at ``min(dt_max, safety × the largest stable step of its stiffest
     live lane)``, from the spectra measured at every stability check and, between checks, from how
     cos²θ (which sets the attitude loop's stiffness, K_η/(I cos²θ)) has moved since (see
-    :func:`blfdsc_jax.sim.auto.batch_functions`).
+    :func:`blfdsc_jax.sim.auto.batch_functions`).  Only :attr:`program` is compiled in; horizon and
+    steps are run-time numbers (:meth:`timing`).
     """
 
     horizon: float = DEFAULT_HORIZON  # s
     dt: float | str = DEFAULT_DT  # s, rounded so that horizon/dt is an integer; or "auto"
     reference: Reference = field(default_factory=lambda: get_reference("involute"))
-    check_every: int = DEFAULT_CHECK_EVERY  # steps between stability checks (and trajectory samples)
-    record: bool = False  # keep the state every check_every steps (for plots)
+    check_every: int = DEFAULT_CHECK_EVERY  # steps between stability checks
+    record: bool = False  # keep the trajectory (RECORD_SAMPLES samples, or one every record_every s)
     dtype: str = "float64"
     unroll: int = 1  # lax.scan unroll of the inner RK4 loop
     dt_max: float = DEFAULT_DT_MAX  # s, "auto" only
     safety: float = AUTO_SAFETY  # "auto" only
+    record_every: float | None = None  # s, with record=True
+    scheme: str = "rk4"
 
     def __post_init__(self):
         validate_time(self.horizon, self.dt, self.dt_max)
-        if int(self.check_every) < 1:
+        if self.scheme not in SCHEMES:
+            raise P.ParameterError(f"scheme must be one of {', '.join(SCHEMES)}, got {self.scheme!r}")
+        if isinstance(self.check_every, bool) or int(self.check_every) < 1:
             raise P.ParameterError(f"check_every must be a positive integer, got {self.check_every!r}")
         if self.dtype not in ("float64", "float32"):
             raise P.ParameterError(f"dtype must be float64 or float32, got {self.dtype!r}")
         if not (isinstance(self.safety, (int, float)) and 0 < self.safety <= 1):
             raise P.ParameterError(f"safety must be in (0, 1], got {self.safety!r}")
-        if self.auto and self.record:
-            raise P.ParameterError("dt = 'auto' cannot record a trajectory (its sample times differ per lane); "
-                                   "plots need a fixed dt")
+        if self.record_every is not None:
+            v = self.record_every
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and 0 < v <= self.horizon):
+                raise P.ParameterError(f"record_every must be > 0 and <= horizon ({self.horizon}), got {v!r}")
 
     @property
     def auto(self) -> bool:
@@ -78,21 +120,20 @@ class SimConfig:
 
     @property
     def block(self) -> int:
-        """Steps per check block (the stability check and trajectory sample run between blocks)."""
-        if self.auto:
-            return int(self.check_every)
-        return max(1, min(int(self.check_every), int(math.ceil(self.horizon / self.dt))))
-
-    @property
-    def n_blocks(self) -> int:
-        self._fixed("n_blocks")
-        return int(math.ceil(self.horizon / self.dt / self.block - 1e-9))
+        """Steps per check block (the stability check runs at the start of every block)."""
+        return int(self.check_every)
 
     @property
     def n_steps(self) -> int:
-        """Steps taken: the smallest whole number of blocks with step <= dt."""
+        """Steps taken: the smallest whole number with step <= dt."""
         self._fixed("n_steps")
-        return self.n_blocks * self.block
+        return max(1, int(math.ceil(self.horizon / self.dt - 1e-9)))
+
+    @property
+    def n_blocks(self) -> int:
+        """Blocks of steps (the last one may be partly empty)."""
+        self._fixed("n_blocks")
+        return -(-self.n_steps // self.block)
 
     @property
     def step(self) -> float:
@@ -101,8 +142,39 @@ class SimConfig:
         return self.horizon / self.n_steps
 
     @property
+    def n_record(self) -> int:
+        """Trajectory samples kept (0 without ``record``): t = 0, record_every, ..., the horizon."""
+        if not self.record:
+            return 0
+        if self.record_every is None:
+            return RECORD_SAMPLES
+        return int(math.ceil(self.horizon / self.record_every - 1e-9)) + 1
+
+    @property
+    def record_spacing(self) -> float:
+        """Seconds between recorded samples (the last interval may be shorter)."""
+        if not self.record:
+            return 0.0
+        if self.record_every is not None:
+            return float(self.record_every)
+        return self.horizon / (RECORD_SAMPLES - 1)
+
+    @property
     def dt_text(self) -> str:
         return f"dt auto <= {self.dt_max:g} s" if self.auto else f"dt {self.step:.3g} s"
+
+    @property
+    def program(self) -> Program:
+        return Program(scheme=self.scheme, auto=self.auto, reference=self.reference, block=self.block,
+                       dtype=self.dtype, unroll=int(self.unroll), safety=float(self.safety), n_record=self.n_record)
+
+    def timing(self) -> Timing:
+        """The run-time numbers of this config, as arrays of its dtype (int32 for counts)."""
+        dtype = jnp.dtype(self.dtype)
+        f = lambda v: jnp.asarray(v, dtype)  # noqa: E731
+        if self.auto:
+            return Timing(f(self.horizon), f(self.dt_max), jnp.asarray(0, jnp.int32), f(self.record_spacing))
+        return Timing(f(self.horizon), f(self.step), jnp.asarray(self.n_steps, jnp.int32), f(self.record_spacing))
 
     def _fixed(self, what):
         if self.auto:
@@ -130,13 +202,16 @@ def _as_float(v):
 
 
 def make_config(*, horizon=DEFAULT_HORIZON, dt=DEFAULT_DT, reference="involute", check_every=DEFAULT_CHECK_EVERY,
-                record=False, dtype="float64", unroll=1, dt_max=DEFAULT_DT_MAX, safety=AUTO_SAFETY) -> SimConfig:
+                record=False, dtype="float64", unroll=1, dt_max=DEFAULT_DT_MAX, safety=AUTO_SAFETY,
+                record_every=None, scheme="rk4") -> SimConfig:
+    """A :class:`SimConfig` from loosely typed arguments (numbers coerced, the reference looked up)."""
     if dtype in (np.float64, jnp.float64):
         dtype = "float64"
     elif dtype in (np.float32, jnp.float32):
         dtype = "float32"
     return SimConfig(horizon=_as_float(horizon), dt=_as_float(dt),
                      reference=get_reference(reference), check_every=int(check_every), record=bool(record),
-                     dtype=str(dtype), unroll=int(unroll), dt_max=_as_float(dt_max), safety=_as_float(safety))
+                     dtype=str(dtype), unroll=int(unroll), dt_max=_as_float(dt_max), safety=_as_float(safety),
+                     record_every=None if record_every is None else _as_float(record_every), scheme=str(scheme))
 
 

@@ -118,14 +118,16 @@ class Acc(NamedTuple):
     rk4_excess: Any
     rk4_stiffness: Any
     last_e_f: Any
+    t_last: Any  # time of the last sample folded in (the horizon, or the first event)
+    x_last: Any  # the state there (a State): the run's final state, frozen at its first event
 
 
 def _nanmax(a, b):
     return jnp.where(jnp.isnan(b), a, jnp.maximum(a, b))
 
 
-def init(obs: Obs, dtype) -> Acc:
-    """Accumulators before any sample (then :func:`update` with the t = 0 sample)."""
+def init(obs: Obs, x, dtype) -> Acc:
+    """Accumulators before any sample (then :func:`update` with the t = 0 sample of state ``x``)."""
     inf = jnp.asarray(jnp.inf, dtype)
     zero = jnp.asarray(0.0, dtype)
     return Acc(
@@ -133,15 +135,18 @@ def init(obs: Obs, dtype) -> Acc:
         max_norm_T_d=-inf, max_abs_Tx=-inf, max_abs_Ty=-inf, min_Tz=inf, max_abs_theta=-inf,
         max_abs_e_theta=-inf, delta_hat=-inf, alpha_hat=-inf, eps1=-inf, eps2=-inf, filter_error=-inf,
         max_zdd_d=-inf, sq_err_sum=zero, sq_err_n=zero, t_nonfinite=inf, t_breach=inf, t_escape=inf,
-        rk4_excess=-inf, rk4_stiffness=zero, last_e_f=zero,
+        rk4_excess=-inf, rk4_stiffness=zero, last_e_f=zero, t_last=zero, x_last=x,
     )
 
 
-def update(acc: Acc, obs: Obs, t, t_avg_from, k_theta, weight=1.0) -> Acc:
-    """Fold one sample at time t into the accumulators (only while the lane is alive).
+def update(acc: Acc, obs: Obs, x, t, t_avg_from, k_theta, weight=1.0) -> Acc:
+    """Fold one sample (observation ``obs`` of state ``x`` at time t) into the accumulators, only
+    while the lane is alive.  The sample at which an event is detected is the last one folded in:
+    from there on every metric, the final state included, stays frozen.
 
     ``weight`` weighs the sample in the RMS error: 1 on a uniform grid, the step that led to it
-    on a variable one (``dt = "auto"``), so the RMS is a time average either way.
+    on a variable one (``dt = "auto"``), so the RMS is a time average either way; 0 for a
+    repeated sample (a masked step).
     """
     upd = acc.alive & obs.finite
     W = lambda new, old: jnp.where(upd, new, old)  # noqa: E731
@@ -172,25 +177,25 @@ def update(acc: Acc, obs: Obs, t, t_avg_from, k_theta, weight=1.0) -> Acc:
         rk4_excess=acc.rk4_excess,
         rk4_stiffness=acc.rk4_stiffness,
         last_e_f=W(obs.e_f_abs, acc.last_e_f),
+        t_last=W(t, acc.t_last),
+        x_last=jax.tree_util.tree_map(W, x, acc.x_last),
     )
 
 
-def finalize(acc: Acc, x, p, cfg, ctl=None) -> dict[str, Any]:
-    """The run's metrics from its accumulators and final state (``x`` in array form); ``ctl`` is the
-    step control of ``dt = "auto"`` (:class:`blfdsc_jax.sim.auto.StepControl`), None for a fixed step."""
+def finalize(acc: Acc, p, reference, n_steps, min_dt, stalled) -> dict[str, Any]:
+    """The run's metrics and status from its accumulators (one lane).
+
+    The final state is the one frozen at the first event (or the horizon): ``acc.x_last`` at
+    ``acc.t_last``; ``n_steps``, ``min_dt`` and ``stalled`` are what the scheme reports.
+    """
     g, v = p.gains, p.vehicle
-    dtype = x.zeta.dtype
-    if ctl is None:  # fixed step: every lane reaches the horizon in cfg.n_steps steps
-        T = jnp.asarray(cfg.n_steps * cfg.step, dtype)
-        n_steps, stalled, dt_min_used = jnp.asarray(cfg.n_steps, jnp.int32), jnp.asarray(False), T / cfg.n_steps
-    else:  # dt = "auto": a lane ends at the horizon, at its first event, or stalled
-        T, n_steps, stalled, dt_min_used = ctl.t, ctl.n, jnp.isfinite(ctl.t_stall), ctl.h_min
-        T = jnp.asarray(T, dtype)
-    zd = cfg.reference(T)[0]
+    x = closed_loop.as_arrays(acc.x_last)
+    T = acc.t_last
+    zd = reference(T)[0]
     out: dict[str, Any] = {f"final_{n}": getattr(x, n) for n in closed_loop.STATE_NAMES}
     out["t_end"] = T
     out["n_steps"] = n_steps
-    out["min_dt"] = dt_min_used
+    out["min_dt"] = min_dt
     out["stalled"] = stalled
     out["final_position_error"] = jnp.sqrt(jnp.sum((zd - x.zeta) ** 2))
     out["rms_position_error"] = jnp.where(acc.sq_err_n > 0, jnp.sqrt(acc.sq_err_sum / jnp.maximum(acc.sq_err_n, 1.0)),

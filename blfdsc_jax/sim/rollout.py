@@ -21,7 +21,7 @@ import numpy as np
 from ..model import closed_loop, params as P
 from ..model.closed_loop import State
 from ..model.references import Reference, get_reference
-from . import certificate, rk4
+from . import certificate, fixed, rk4
 from .carry import field, initial
 from .config import (DEFAULT_CHECK_EVERY, DEFAULT_DT, DEFAULT_DT_MAX, DEFAULT_HORIZON, SimConfig, make_config)
 from .devices import lane_devices, lane_sharding, split_plan
@@ -49,6 +49,12 @@ def lanes_from(values: Mapping[str, Any] | P.Params | None, preset: str | None):
         values = P.from_params(values)
     res = P.broadcast(P.resolve(values, preset=preset))
     return res, P.batch_shape(res)
+
+
+def progress_units(cfg: SimConfig) -> int:
+    """The ``total`` that :func:`run_flat` reports progress against: block calls with a fixed step,
+    thousandths of the horizon with ``dt = "auto"``."""
+    return 1000 if cfg.auto else fixed.n_block_calls(cfg.n_steps, cfg.block)
 
 
 def run_flat(flat: Mapping[str, np.ndarray], cfg: SimConfig, progress: Callable | None = None,
@@ -79,48 +85,58 @@ def run_flat(flat: Mapping[str, np.ndarray], cfg: SimConfig, progress: Callable 
     p = P.to_params(flat, dtype=jnp.dtype(cfg.dtype))
     if used > 1:
         p = jax.device_put(p, lane_sharding(devs))
-    init, advance, finalize = compiled(cfg, devs if used > 1 else None)
-    carry = init(p)
+    init, advance, finalize = compiled(cfg.program, devs if used > 1 else None)
+    tm = cfg.timing()
+    carry = init(p, tm)
+
+    def run(b0, b1):
+        nonlocal carry
+        carry = advance(carry, p, tm, jnp.int32(b0), jnp.int32(b1))
+        jax.block_until_ready(carry.x)
+
     if cfg.auto:  # progress in thousandths of the horizon (the slowest device's time)
-        total, done_blocks, seg = 1000, 0, 1
+        units, done, seg = progress_units(cfg), 0, 1
         while True:
             t0 = _time.perf_counter()
-            carry = advance(carry, p, jnp.int32(done_blocks), jnp.int32(done_blocks + seg))
+            run(done, done + seg)
+            done += seg
             t_now = float(np.min(np.asarray(carry.ctl.t)))
             el = _time.perf_counter() - t0
-            done_blocks += seg
             if t_now >= cfg.horizon:
                 break
             if progress is not None:
-                progress(min(total - 1, int(1000 * t_now / cfg.horizon)), total)
+                progress(min(units - 1, int(units * t_now / cfg.horizon)), units)
             if el > 0:
                 seg = max(1, int(seg * segment_s / el))
+        run(done, done + 1)  # the closing check at the horizon
         if progress is not None:
-            progress(total, total)
+            progress(units, units)
     else:
+        n_calls = progress_units(cfg)
         done, seg = 0, 1
-        while done < cfg.n_blocks:
-            stop = min(cfg.n_blocks, done + seg)
+        while done < n_calls:
+            stop = min(n_calls, done + seg)
             t0 = _time.perf_counter()
-            carry = advance(carry, p, jnp.int32(done), jnp.int32(stop))
-            jax.block_until_ready(carry.x)
+            run(done, stop)
             el = _time.perf_counter() - t0
-            n_done = stop - done
-            done = stop
+            n_done, done = stop - done, stop
             if progress is not None:
-                progress(done, cfg.n_blocks)
+                progress(done, n_calls)
             if el > 0:  # next segment sized from this one's rate (the first includes compilation)
-                seg = max(1, min(cfg.n_blocks, int(n_done * segment_s / el)))
-    out, traj = finalize(carry, p)
+                seg = max(1, min(n_calls, int(n_done * segment_s / el)))
+    out, rec = finalize(carry, p, tm)
     out = jax.tree_util.tree_map(lambda a: np.asarray(a)[:n_lanes], out)
-    traj = None if traj is None else jax.tree_util.tree_map(lambda a: np.asarray(a)[:n_lanes], traj)
-    return out, traj
+    if rec is not None:
+        rec = (np.asarray(rec.t)[:n_lanes],
+               State(*(np.stack([np.asarray(c)[:n_lanes] for c in v], axis=-1) for v in rec.x)))
+    return out, rec
 
 
 def rollout(params: Mapping[str, Any] | P.Params | None = None, *, preset: str | None = "paper",
             horizon: float = DEFAULT_HORIZON, dt: float = DEFAULT_DT, reference="involute",
             dtype="float64", check_every: int = DEFAULT_CHECK_EVERY, record: bool = False,
-            unroll: int = 1, devices=None, dt_max: float = DEFAULT_DT_MAX) -> Result:
+            unroll: int = 1, devices=None, dt_max: float = DEFAULT_DT_MAX, record_every: float | None = None,
+            scheme: str = "rk4") -> Result:
     """Run a batch of closed-loop rollouts and return their per-lane metrics.
 
     ``params`` maps canonical names (see :mod:`blfdsc_jax.model.params`) to scalars or arrays; all
@@ -131,12 +147,14 @@ def rollout(params: Mapping[str, Any] | P.Params | None = None, *, preset: str |
     ``devices`` (all local devices by default) spreads the lanes, see :func:`run_flat`; it changes
     results by round-off only.  ``dt="auto"`` lets every lane pick its own step from the closed
     loop's stiffness, at most ``dt_max`` (:class:`SimConfig`); the ``n_steps`` and ``min_dt``
-    metrics say what it took.
+    metrics say what it took.  ``record=True`` keeps the trajectory: ``res.t`` (batch + (n,)) and
+    ``res.trajectory`` (a State of batch + (n, 3) arrays), 1001 samples over the horizon or one
+    every ``record_every`` s; :func:`trajectory_signals` derives ζ_d, η_d, e_η, η̃ and T_d from it.
     """
     import time
 
     cfg = make_config(horizon=horizon, dt=dt, reference=reference, check_every=check_every, record=record,
-                      dtype=dtype, unroll=unroll, dt_max=dt_max)
+                      dtype=dtype, unroll=unroll, dt_max=dt_max, record_every=record_every, scheme=scheme)
     values, shape = lanes_from(params, preset)
     n = int(np.prod(shape)) if shape else 1
     flat = {k: np.reshape(v, (n,) + ((3,) if k in P.VECTOR_NAMES else ())) for k, v in values.items()}
@@ -146,15 +164,16 @@ def rollout(params: Mapping[str, Any] | P.Params | None = None, *, preset: str |
     res = Result({k: np.reshape(a, shape + a.shape[1:]) for k, a in out.items()})
     res.config, res.params, res.batch_shape, res.wall_s = cfg, dict(values), shape, wall
     if traj is not None:
-        res.trajectory = State(*(np.reshape(a, shape + a.shape[1:]) for a in traj))
-        res.t = np.arange(cfg.n_blocks + 1) * cfg.block * cfg.step
+        t, x = traj
+        res.t = np.reshape(t, shape + t.shape[1:])
+        res.trajectory = State(*(np.reshape(a, shape + a.shape[1:]) for a in x))
     return res
 
 
 @functools.lru_cache(maxsize=8)
 def _initial_step_fn(reference: Reference, dtype: str):
     def one(p):
-        x0, _, acc = initial(p, make_config(reference=reference, dtype=dtype), 1.0)
+        x0, _, acc, _ = initial(p, reference, jnp.dtype(dtype), 1.0)
         lam, ok = certificate.spectrum(acc, field(p, reference), jnp.asarray(0.0, dtype), x0)
         return jnp.where(ok, rk4.max_stable_step(lam), jnp.nan)
 
@@ -215,23 +234,24 @@ def validate_single(values: Mapping[str, np.ndarray], reference="involute") -> N
 
 
 def trajectory_signals(res: Result) -> dict[str, np.ndarray]:
-    """Signals derived from a recorded single-lane trajectory: ζ_d, η_d, e_η, η̃ (for Figs. 2-3).
+    """Signals derived from a recorded trajectory: ζ_d, η_d, e_η, η̃ = η_d − η_c and T_d (for
+    Figs. 2-3), each of shape batch + (n, 3), NaN where no sample was taken.
 
-    ``res`` must come from :func:`rollout` with ``record=True`` and a scalar batch shape.
+    ``res`` must come from :func:`rollout` with ``record=True``.
     """
     if res.trajectory is None:
         raise ValueError("trajectory_signals needs rollout(..., record=True)")
-    if res.batch_shape:
-        raise ValueError("trajectory_signals takes a single-lane result")
     cfg = res.config
     p = P.to_params(res.params, dtype=jnp.dtype(cfg.dtype))
     ref = cfg.reference
     t = jnp.asarray(res.t, cfg.dtype)
     x = State(*(jnp.asarray(a, cfg.dtype) for a in res.trajectory))
 
-    def one(t, x):
+    def one(p, t, x):
         tm = closed_loop.terms(t, x, p, ref)
         return dict(zeta_d=tm.zeta_d, eta_d=tm.eta_d, e_eta=tm.e_eta, eta_tilde=tm.eta_d - x.eta_c, T_d=tm.T_d)
 
-    return jax.tree_util.tree_map(np.asarray, jax.jit(jax.vmap(one))(t, x))
-
+    fn = jax.vmap(one, in_axes=(None, 0, 0))  # over samples
+    for _ in res.batch_shape:
+        fn = jax.vmap(fn)
+    return jax.tree_util.tree_map(np.asarray, jax.jit(fn)(p, t, x))

@@ -135,8 +135,9 @@ def run_study(st: Study, out_dir: str, *, force: bool = False, progress: bool = 
         return os.path.join(chunk_dir, f"chunk_{c:05d}.npz")
 
     todo = [c for c in range(n_chunks) if not os.path.exists(chunk_path(c)) and c % pc == pi]
-    units = 1000 if cfg.auto else cfg.n_blocks  # progress units per chunk (see runner.run_flat)
-    bar = Progress(len(todo) * units, n, None if cfg.auto else lanes * cfg.block, enabled=progress, stream=stream)
+    units = R.progress_units(cfg)  # progress units per chunk
+    bar = Progress(len(todo) * units, n, None if cfg.auto else lanes * cfg.n_steps / units, enabled=progress,
+                   stream=stream)
     if progress and len(todo) < n_chunks:
         print(f"resuming: {n_chunks - len(todo)} of {n_chunks} chunks already done", file=stream or sys.stderr)
     kill_after = int(os.environ.get("BLFDSC_TEST_KILL_AFTER_CHUNKS", "0"))  # test hook: a real kill -9
