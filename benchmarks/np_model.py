@@ -1,8 +1,8 @@
-"""The closed-loop vector field of ``blfdsc_jax.closed_loop`` written in NumPy over a batch axis.
+"""The closed-loop vector field of ``blfdsc_jax.model.closed_loop`` written in NumPy over a batch axis.
 
 A benchmark peer only: it follows the JAX modules equation by equation (position loop (10)-(15),
 DSC filter (18), attitude law (23)-(27), vehicle (1)-(2), involute reference with its analytic
-derivatives) so that a vectorised NumPy RK4 can be timed on exactly the same model.  ``run.py``
+derivatives) so that a vectorised NumPy RK4 can be timed on exactly the same model.  ``peer_numpy.py``
 checks it against ``closed_loop.vector_field`` (agreement to round-off) before timing it.
 
 Layout: the state of B lanes is one ``(21, B)`` array, rows in the order of ``closed_loop.State``

@@ -7,10 +7,15 @@ machine affects both alike.  Measures, per version:
 * HLO op counts of ``jit(vmap(closed_loop.vector_field))`` over B lanes at a shared traced t
   (instructions of every computation, fused ones included: sine, cosine, fusion, ...);
 * agreement of the vector fields (max relative difference over random states);
-* ``rk4``: B lanes × N RK4 steps (``integrate.rk4_step`` in ``lax.scan`` under ``jit(vmap)``),
+* ``rk4``: B lanes × N RK4 steps (``rk4_step`` in ``lax.scan`` under ``jit(vmap)``),
   compiled apart, best of ``--repeat``, interleaved A/B;
 * ``rollout``: the full ``rollout(..., horizon)`` at batch B: the first call (compile + run) and
   later calls (run only), interleaved A/B.
+
+The package's modules are looked up in either layout (``submodule``): the current one
+(``model/params.py``, ``model/closed_loop.py``, ``sim/rk4.py``) first, then the flat one of
+revisions before the layout change (``params.py``, ``closed_loop.py``, ``integrate.py``), so the
+base may be any revision.
 
     python benchmarks/soa_bench.py --base c85da6f [--lanes 1024] [--steps 1000] [--rollout-horizon 0.1]
 """
@@ -20,19 +25,39 @@ from __future__ import annotations
 import argparse
 import importlib
 import os
-import re
 import subprocess
 import sys
 import tempfile
 import time
 
-import numpy as np
+if __name__ == "__main__" and not __package__:  # run as a script: the package from the repository root
+    sys.path[0] = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
-HERE = os.path.dirname(os.path.abspath(__file__))
-ROOT = os.path.dirname(HERE)
+import numpy as np  # noqa: E402
+
+from benchmarks.harness import REPO as ROOT  # noqa: E402
+from benchmarks.hlo import evals_per_lane as per_lane, op_counts  # noqa: E402
 
 OPS = ("sine", "cosine", "tanh", "exponential", "cosh", "divide", "sqrt", "atan2", "fusion", "transpose", "copy",
        "concatenate", "slice", "broadcast")
+
+LAYOUT = {  # module -> its path in the package: the current layout first, then the flat one of older revisions
+    "params": ("model.params", "params"),
+    "closed_loop": ("model.closed_loop", "closed_loop"),
+    "integrate": ("sim.rk4", "integrate"),  # rk4_step
+}
+
+
+def submodule(pkg, name):
+    """``pkg``'s module ``name`` (a LAYOUT key) in whichever layout ``pkg`` has."""
+    for path in LAYOUT[name]:
+        full = f"{pkg.__name__}.{path}"
+        try:
+            return importlib.import_module(full)
+        except ModuleNotFoundError as e:
+            if not (e.name == full or full.startswith(f"{e.name}.")):
+                raise  # the module exists but something it imports does not
+    raise ModuleNotFoundError(f"{pkg.__name__} has none of {', '.join(LAYOUT[name])}")
 
 
 def load_base(ref: str):
@@ -52,35 +77,24 @@ def load_new():
 
 
 def lane_params(pkg, B):
-    P = importlib.import_module(pkg.__name__ + ".params")
+    P = submodule(pkg, "params")
     return P.to_params(P.broadcast(P.resolve({"k_zeta": np.linspace(2, 12, B)}, preset="paper")))
 
 
 def count_ops(text):
     # count instructions in every computation (fused ones included): "= f64[...] sine(" etc.
-    return {op: len(re.findall(r"\s" + op + r"\(", text)) for op in OPS}
-
-
-def per_lane(text, B, ops=("sine", "cosine", "tanh", "exponential", "divide", "atan2")):
-    """Elements each op computes, summed over its instructions and divided by B: evaluations per lane."""
-    out = {}
-    for op in ops:
-        n = 0
-        for dims in re.findall(r"= [a-z0-9]+\[([0-9,]*)\]\S* " + op + r"\(", text):
-            n += int(np.prod([int(d) for d in dims.split(",") if d] or [1]))
-        out[op] = n / B
-    return out
+    return op_counts(text, OPS)
 
 
 def vf_fn(pkg, ref):
-    CL = importlib.import_module(pkg.__name__ + ".closed_loop")
+    CL = submodule(pkg, "closed_loop")
     return lambda t, x, p: CL.vector_field(t, x, p, ref)
 
 
 def random_states(pkg, B, seed=0):
     import jax.numpy as jnp
 
-    CL = importlib.import_module(pkg.__name__ + ".closed_loop")
+    CL = submodule(pkg, "closed_loop")
     rng = np.random.default_rng(seed)
     scales = (1.0, 1.0, 0.3, 0.4, 1.0, 0.4, 1.0)
     x = CL.State(*(jnp.asarray(rng.normal(size=(B, 3)) * s) for s in scales))
@@ -96,7 +110,7 @@ def hlo_counts(pkg, B, form="arrays"):
     t, x = random_states(pkg, B)
     p = lane_params(pkg, B)
     if form == "vec3":
-        CL = importlib.import_module(pkg.__name__ + ".closed_loop")
+        CL = submodule(pkg, "closed_loop")
         x = jax.vmap(CL.as_vec3)(x)
     # t shared by the lanes (as in the runner and the RK4 scan): the reference is evaluated once
     txt = jax.jit(jax.vmap(f, in_axes=(None, 0, 0))).lower(t[0], x, p).compile().as_text()
@@ -125,8 +139,8 @@ def rk4_runner(pkg, B, n_steps, dt, carry="arrays"):
     import jax
     import jax.numpy as jnp
 
-    integ = importlib.import_module(pkg.__name__ + ".integrate")
-    CL = importlib.import_module(pkg.__name__ + ".closed_loop")
+    integ = submodule(pkg, "integrate")
+    CL = submodule(pkg, "closed_loop")
     ref = pkg.get_reference("involute")
     p = lane_params(pkg, B)
     vec3 = carry == "vec3" and hasattr(CL, "as_vec3")
@@ -188,7 +202,7 @@ def main():
     B = a.lanes
     if "hlo" not in skip:
         (cb, lb), (cn, ln) = hlo_counts(base, B), hlo_counts(new, B)
-        cv, lv = hlo_counts(new, B, "vec3") if hasattr(importlib.import_module("blfdsc_jax.closed_loop"), "as_vec3") \
+        cv, lv = hlo_counts(new, B, "vec3") if hasattr(submodule(new, "closed_loop"), "as_vec3") \
             else (cn, ln)
         print("HLO instructions of jit(vmap(vector_field)), fused computations included "
               "(new: State of (3,) arrays in and out / Vec3 State):")

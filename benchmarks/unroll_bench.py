@@ -1,9 +1,9 @@
 """A/B of the inner ``lax.scan`` unroll of the RK4 block (``SimConfig.unroll``), in one process.
 
-Every unroll factor is compiled once (``runner.compiled``), then the timed runs are interleaved
-(round-robin, best of ``--repeat``) so that other load on the machine affects all alike.  One
-host device, float64, paper case, lanes k_zeta = linspace(4, 12, B); results must agree to
-round-off (the same arithmetic in a different loop structure).
+Every unroll factor is compiled once (``project.rollout_program``, the suite's rollout program),
+then the timed runs are interleaved (round-robin, best of ``--repeat``) so that other load on the
+machine affects all alike.  One host device, float64, paper case, lanes k_zeta = linspace(4, 12,
+B); results must agree to round-off (the same arithmetic in a different loop structure).
 
     python benchmarks/unroll_bench.py [--lanes 2048] [--steps 2000] [--unroll 1,2,4,8] [--repeat 3]
 """
@@ -11,9 +11,16 @@ round-off (the same arithmetic in a different loop structure).
 from __future__ import annotations
 
 import argparse
+import os
+import sys
 import time
 
-import numpy as np
+if __name__ == "__main__" and not __package__:  # run as a script: the package from the repository root
+    sys.path[0] = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+import numpy as np  # noqa: E402
+
+from benchmarks.project import lane_params, rollout_program  # noqa: E402
 
 
 def main(argv=None):
@@ -27,29 +34,24 @@ def main(argv=None):
     import jax
     import jax.numpy as jnp
 
-    from blfdsc_jax.model import params as P
-    from blfdsc_jax.sim import config as C, rollout as R
-
     unrolls = [int(u) for u in a.unroll.split(",")]
-    vals = P.broadcast(P.resolve({"k_zeta": np.linspace(4.0, 12.0, a.lanes)}, preset="paper"))
-    p = P.to_params(vals)
+    p = lane_params(a.lanes)  # paper case, k_zeta = linspace(4, 12, lanes), float64
     runs = {}
     for u in unrolls:
-        cfg = R.make_config(horizon=a.steps * C.DEFAULT_DT, unroll=u)
-        init, adv, fin = R.compiled(cfg)
+        cfg, tm, nb, (init, adv, fin) = rollout_program(a.steps, unroll=u)  # dt = 2.5e-5 s, involute
         t0 = time.perf_counter()
-        c = adv(init(p), p, jnp.int32(0), jnp.int32(1))
+        c = adv(init(p, tm), p, tm, jnp.int32(0), jnp.int32(1))
         jax.block_until_ready(c.x)
-        runs[u] = {"cfg": cfg, "fns": (init, adv, fin), "compile_and_first_block_s": time.perf_counter() - t0,
-                   "best_s": float("inf")}
+        runs[u] = {"cfg": cfg, "tm": tm, "nb": nb, "fns": (init, adv, fin),
+                   "compile_and_first_block_s": time.perf_counter() - t0, "best_s": float("inf")}
     for _ in range(a.repeat):
         for u in unrolls:
             init, adv, fin = runs[u]["fns"]
-            cfg = runs[u]["cfg"]
-            c = init(p)
+            tm, nb = runs[u]["tm"], runs[u]["nb"]
+            c = init(p, tm)
             jax.block_until_ready(c.x)
             t0 = time.perf_counter()
-            c = adv(c, p, jnp.int32(0), jnp.int32(cfg.n_blocks))
+            c = adv(c, p, tm, jnp.int32(0), jnp.int32(nb))
             jax.block_until_ready(c.x)
             runs[u]["best_s"] = min(runs[u]["best_s"], time.perf_counter() - t0)
             runs[u]["zeta"] = np.asarray(c.x.zeta[0])
