@@ -54,7 +54,7 @@ def test_auto_sweep_groups_cells_and_returns_them_in_grid_order(tmp_path):
 
     st = S.Study(name="auto")
     st.axes = [S.parse_axis("theta0", "1.2,0,0.6,0.3"), S.parse_axis("k_zeta", "6,10")]
-    st.horizon, st.dt, st.chunk = 0.2, "auto", 4
+    st.horizon, st.dt, st.chunk = 0.2, "auto", 2  # a chunk shares one time grid
     ds = bj.run_study(st, str(tmp_path / "out"), progress=False, heatmaps=False)
     order = np.load(tmp_path / "out" / "order.npy")
     assert sorted(order.tolist()) == list(range(8))

@@ -16,10 +16,12 @@ RTOL, ATOL = 1e-10, 1e-12
 
 def test_two_host_devices_are_in_use():
     assert jax.local_device_count() == 2
-    assert D.split_plan(1, 2) == (1, 2)  # one lane: one device, as two copies
-    assert D.split_plan(3, 2) == (1, 3)
-    assert D.split_plan(5, 2) == (2, 3)  # padded to 6
+    assert D.split_plan(1, 2) == (1, 1)  # one lane: one device, no copies
+    assert D.split_plan(3, 2) == (1, 4)  # small batches stay on one device, padded to a power of two
+    assert D.split_plan(17, 2) == (2, 16)  # 9 per device, padded to 16
     assert D.split_plan(1024, 2) == (2, 512)
+    assert D.split_plan(5000, 2) == (2, 3072)  # above 1024 per device: multiples of 1024
+    assert [D.bucket(n) for n in (1, 2, 3, 5, 1024, 1025)] == [1, 2, 4, 8, 1024, 2048]
 
 
 def _assert_same(a, b):
@@ -33,16 +35,17 @@ def _assert_same(a, b):
 
 
 def test_sharded_rollout_matches_one_device_with_a_poisoned_lane():
-    # 5 lanes (odd: padded to 6 over two devices); lane 2 is a NaN gain, lane 4 escapes the filter
-    kz = np.array([6.0, 8.0, np.nan, 10.0, 1.0])
+    # 17 lanes (9 + 8 over two devices, both padded to 16); lane 2 is a NaN gain, lane 4 escapes the filter
+    kz = np.array([6.0, 8.0, np.nan, 10.0, 1.0] + list(np.linspace(3, 12, 12)))
     one = bj.rollout({"k_zeta": kz}, preset="paper", horizon=0.3, devices=1)
     two = bj.rollout({"k_zeta": kz}, preset="paper", horizon=0.3, devices=2)
     _assert_same(one, two)
     assert two["status"][2] == runner.STATUS.index("invalid_config")
     # the healthy lanes are untouched by the poisoned one, on either device
-    clean = bj.rollout({"k_zeta": kz[[0, 1, 3]]}, preset="paper", horizon=0.3, devices=2)
+    keep = [i for i in range(len(kz)) if i != 2]
+    clean = bj.rollout({"k_zeta": kz[keep]}, preset="paper", horizon=0.3, devices=2)
     for k in ("final_zeta", "final_eta", "max_abs_e_theta", "rk4_excess"):
-        np.testing.assert_allclose(two[k][[0, 1, 3]], clean[k], rtol=RTOL, atol=ATOL, err_msg=k)
+        np.testing.assert_allclose(two[k][keep], clean[k], rtol=RTOL, atol=ATOL, err_msg=k)
 
 
 def test_sweep_dataset_does_not_depend_on_device_count(tmp_path):

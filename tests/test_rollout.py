@@ -10,19 +10,38 @@ SHORT = dict(horizon=0.05, dt=2.5e-5)  # one shared compiled config for the quic
 
 
 def _same(a, b):
+    """Equal up to round-off: 1e-12 of each quantity's scale (a state vector's largest component:
+    e.g. the yaw rate is round-off itself, ~1e-8 of the pitch rate, so elementwise relative tests
+    of it mean nothing)."""
+    from blfdsc_jax.model.closed_loop import STATE_NAMES
+
     for k in a:
-        np.testing.assert_allclose(np.asarray(a[k], float), np.asarray(b[k], float), rtol=1e-12, atol=0, err_msg=k,
-                                   equal_nan=True)
+        x, y = np.asarray(a[k]), np.asarray(b[k])
+        if x.dtype.kind not in "fc":
+            np.testing.assert_array_equal(x, y, err_msg=k)
+            continue
+        np.testing.assert_array_equal(np.isnan(x), np.isnan(y), err_msg=k)
+        vector = k.startswith("final_") and k[6:] in STATE_NAMES
+        scale = np.nanmax(np.abs(y), axis=-1, keepdims=True) if vector else np.abs(y)
+        with np.errstate(invalid="ignore"):
+            bad = np.abs(x - y) > 1e-12 * scale
+        assert not np.any(bad & ~np.isnan(y)), (k, x, y)
 
 
 def test_batched_equals_single_lane():
+    """A lane's numbers do not depend on its batch beyond round-off (sizes 1, 4 and 512 below, one
+    device): XLA vectorises a lane axis of 4 differently from one of 512 (and a single lane not at
+    all), which reorders no arithmetic but may contract a multiply-add differently (measured
+    ~1e-15 of each quantity over these 2000 steps; 1e-12 leaves a margin for the stiff loop)."""
     kz = np.array([4.0, 7.0, 10.0])
     th = np.array([0.3, 1.2, -0.4])
-    batch = bj.rollout({"k_zeta": kz, "theta0": th}, **SHORT)
+    batch = bj.rollout({"k_zeta": kz, "theta0": th}, devices=1, **SHORT)
+    big = bj.rollout({"k_zeta": np.resize(kz, 512), "theta0": np.resize(th, 512)}, devices=1, **SHORT)
+    _same({k: v[:3] for k, v in big.items()}, batch)
     assert batch["final_position_error"].shape == (3,)
     assert batch["final_zeta"].shape == (3, 3)
     for i in range(3):
-        one = bj.rollout({"k_zeta": kz[i], "theta0": th[i]}, **SHORT)
+        one = bj.rollout({"k_zeta": kz[i], "theta0": th[i]}, devices=1, **SHORT)
         _same({k: v[i] for k, v in batch.items()}, one)
 
 

@@ -45,13 +45,19 @@ def run(args) -> int:
     values = P.broadcast(P.resolve(sets, preset=args.preset))
     R.validate_single(values, reference=ref)
     record = args.plot is not None
+    cfg = C.make_config(horizon=horizon, dt=dt, dt_max=dt_max, reference=ref, dtype=args.dtype, record=record)
     if not args.json:
-        steps = "stiffness-controlled steps" if dt == "auto" else f"{int(round(horizon / dt))} RK4 steps"
-        at = f"dt auto <= {dt_max:g} s" if dt == "auto" else f"dt = {dt:g} s"
-        print(f"simulating {horizon:g} s at {at} ({steps}, {args.dtype}); "
-              "the first call compiles (10-30 s)...", file=sys.stderr, flush=True)
+        steps = "stiffness-controlled RK4 steps" if cfg.auto else f"{cfg.n_steps} RK4 steps"
+        print(f"simulating {horizon:g} s at {cfg.dt_text} ({steps}, {args.dtype}); compiling on the first run "
+              "on this machine (~10 s), loaded from the compilation cache after that", file=sys.stderr, flush=True)
+    from ..study.progress import Progress, lane_steps_speed, sim_time_speed
+
+    units = R.progress_units(cfg)
+    speed = sim_time_speed(horizon / units) if cfg.auto else lane_steps_speed(cfg.n_steps / units)
+    bar = Progress(units, speed, stream=sys.stderr, desc="simulate ", delay=2.0)
     res = R.rollout(values, preset=None, horizon=horizon, dt=dt, dt_max=dt_max, reference=ref, dtype=args.dtype,
-                    record=record)
+                    record=record, progress=lambda done, total: bar.update(done))
+    bar.close()
     plots = []
     if record:
         from ..study import figures

@@ -91,15 +91,28 @@ def lane_sharding(devices):
     return NamedSharding(mesh(devices), PS("lanes"))
 
 
-MIN_LANES_PER_DEVICE = 2
-"""A device gets at least two lanes: XLA compiles a lane axis of size 1 as a degenerate one
-(different fusion, hence different round-off), see :func:`blfdsc_jax.sim.rollout.run_flat`."""
+MIN_LANES_PER_DEVICE = 8
+"""A second device is used only when each gets at least this many lanes: a step of 1 to 8 lanes
+costs about the same (dispatch-bound: 16.4, 17.5, 18.6 µs per step for 1, 2, 4 lanes, measured on
+the paper case), so splitting a small batch buys nothing and costs a second compilation."""
+BUCKET_POW2_UP_TO = 1024
+"""Lanes per device are padded to a power of two up to this, to a multiple of it above: a few
+program sizes serve every batch (one compilation each, then the persistent cache)."""
+
+
+def bucket(n: int) -> int:
+    """The padded lane count of a device for ``n`` lanes (see :data:`BUCKET_POW2_UP_TO`)."""
+    n = max(1, int(n))
+    if n <= BUCKET_POW2_UP_TO:
+        return 1 << (n - 1).bit_length()
+    return -(-n // BUCKET_POW2_UP_TO) * BUCKET_POW2_UP_TO
 
 
 def split_plan(n_lanes: int, n_devices: int) -> tuple[int, int]:
-    """(devices used, lanes per device) for ``n_lanes`` lanes on up to ``n_devices`` devices."""
+    """(devices used, lanes per device) for ``n_lanes`` lanes on up to ``n_devices`` devices.
+
+    Padding changes a lane's numbers by round-off only (XLA vectorises a lane axis of 4 differently
+    from one of 512: ~1e-15 of each quantity; ``tests/test_rollout.py`` holds them to 1e-12).
+    """
     used = max(1, min(n_devices, n_lanes // MIN_LANES_PER_DEVICE))
-    per = max(MIN_LANES_PER_DEVICE, -(-n_lanes // used))
-    return used, per
-
-
+    return used, bucket(-(-n_lanes // used))

@@ -65,12 +65,12 @@ def run_flat(flat: Mapping[str, np.ndarray], cfg: SimConfig, progress: Callable 
     ``progress(blocks_done, n_blocks)`` is called after each.  Segmenting never changes results.
 
     ``devices``: a sequence of JAX devices, a count of local devices, or None for all local devices
-    (:func:`blfdsc_jax.devices.lane_devices`).  The lanes are split evenly over them (padded with
-    copies of the last lane, whose results are dropped).  Where a lane lands changes its result by
-    round-off only (measured ≤ 6e-14 absolute on the paper case, 1 vs 2 host devices), as the batch
-    size does: XLA vectorises a lane axis of 8 differently from one of 512 (≤ 1e-15 relative).  A
-    lane axis of size 1 is compiled as a degenerate one (different fusion, hence different FMA
-    contraction), so every device gets at least two lanes and a single lane runs as two copies.
+    (:func:`blfdsc_jax.sim.devices.lane_devices`).  The lanes are split evenly over them, each
+    device's share padded to a bucketed size (:func:`blfdsc_jax.sim.devices.split_plan`) with
+    copies of the last lane, whose results are dropped.  A lane's numbers depend on the batch it
+    runs in (its size, the device count) by round-off only: ~1e-15 of each quantity between 1, 4
+    and 512 lanes (``tests/test_rollout.py`` holds them to 1e-12), ≤ 6e-14 m on the paper case
+    between 1 and 2 devices; a single lane runs as one (no copy).
     """
     import time as _time
 
@@ -136,7 +136,7 @@ def rollout(params: Mapping[str, Any] | P.Params | None = None, *, preset: str |
             horizon: float = DEFAULT_HORIZON, dt: float = DEFAULT_DT, reference="involute",
             dtype="float64", check_every: int = DEFAULT_CHECK_EVERY, record: bool = False,
             unroll: int = 1, devices=None, dt_max: float = DEFAULT_DT_MAX, record_every: float | None = None,
-            scheme: str = "rk4") -> Result:
+            scheme: str = "rk4", progress: Callable | None = None) -> Result:
     """Run a batch of closed-loop rollouts and return their per-lane metrics.
 
     ``params`` maps canonical names (see :mod:`blfdsc_jax.model.params`) to scalars or arrays; all
@@ -150,6 +150,7 @@ def rollout(params: Mapping[str, Any] | P.Params | None = None, *, preset: str |
     metrics say what it took.  ``record=True`` keeps the trajectory: ``res.t`` (batch + (n,)) and
     ``res.trajectory`` (a State of batch + (n, 3) arrays), 1001 samples over the horizon or one
     every ``record_every`` s; :func:`trajectory_signals` derives ζ_d, η_d, e_η, η̃ and T_d from it.
+    ``progress(done, total)`` is called as the run advances (:func:`run_flat`).
     """
     import time
 
@@ -159,7 +160,7 @@ def rollout(params: Mapping[str, Any] | P.Params | None = None, *, preset: str |
     n = int(np.prod(shape)) if shape else 1
     flat = {k: np.reshape(v, (n,) + ((3,) if k in P.VECTOR_NAMES else ())) for k, v in values.items()}
     t0 = time.perf_counter()
-    out, traj = run_flat(flat, cfg, devices=devices)
+    out, traj = run_flat(flat, cfg, devices=devices, progress=progress, segment_s=0.5 if progress else 2.0)
     wall = time.perf_counter() - t0
     res = Result({k: np.reshape(a, shape + a.shape[1:]) for k, a in out.items()})
     res.config, res.params, res.batch_shape, res.wall_s = cfg, dict(values), shape, wall

@@ -23,7 +23,7 @@ import numpy as np
 from ..sim import rollout as R
 from ..sim.devices import lane_devices
 from .dataset import assemble
-from .progress import Progress
+from .progress import Progress, cells_speed, lane_steps_speed
 from .spec import Study, StudyError, check_study, grid_values, invalid_reasons
 
 
@@ -136,8 +136,8 @@ def run_study(st: Study, out_dir: str, *, force: bool = False, progress: bool = 
 
     todo = [c for c in range(n_chunks) if not os.path.exists(chunk_path(c)) and c % pc == pi]
     units = R.progress_units(cfg)  # progress units per chunk
-    bar = Progress(len(todo) * units, n, None if cfg.auto else lanes * cfg.n_steps / units, enabled=progress,
-                   stream=stream)
+    speed = cells_speed(lanes / units) if cfg.auto else lane_steps_speed(lanes * cfg.n_steps / units)
+    bar = Progress(len(todo) * units, speed, enabled=progress, stream=stream)
     if progress and len(todo) < n_chunks:
         print(f"resuming: {n_chunks - len(todo)} of {n_chunks} chunks already done", file=stream or sys.stderr)
     kill_after = int(os.environ.get("BLFDSC_TEST_KILL_AFTER_CHUNKS", "0"))  # test hook: a real kill -9

@@ -18,14 +18,16 @@ class _Lines:
     """A text stream for tqdm on a non-terminal: each refresh becomes one line (no carriage returns)."""
 
     def __init__(self, stream):
-        self.stream, self.open = stream, False
+        self.stream, self.open, self.last = stream, False, None
 
     def write(self, s):
         if s.startswith("\r"):
             s = s[1:]
             if self.open and s.strip():
                 self.stream.write("\n")
-        if s.strip():
+                self.open = False
+        if s.strip() and s.strip() != self.last:  # close() redraws the last state: once is enough
+            self.last = s.strip()
             self.stream.write(s.rstrip(" "))
             self.open = not s.endswith("\n")
         elif s.endswith("\n") and self.open:
@@ -44,16 +46,32 @@ def fmt_s(s: float) -> str:
     return f"{s // 3600}h{s % 3600 // 60:02d}m" if s >= 3600 else f"{s // 60}m{s % 60:02d}s"
 
 
+def lane_steps_speed(lane_steps_per_unit: float):
+    """Speed text for work counted in units of ``lane_steps_per_unit`` lane-steps."""
+    return lambda units_per_s: f"{units_per_s * lane_steps_per_unit:.3g} lane-steps/s"
+
+
+def cells_speed(cells_per_unit: float):
+    """Speed text for work whose units each complete ``cells_per_unit`` cells."""
+    return lambda units_per_s: f"{units_per_s * cells_per_unit:.3g} cells/s"
+
+
+def sim_time_speed(seconds_per_unit: float):
+    """Speed text for work counted in simulated time (``seconds_per_unit`` each)."""
+    return lambda units_per_s: f"{units_per_s * seconds_per_unit:.3g} simulated s/s"
+
+
 class Progress:
     """``update(done, note)`` with ``done`` in work units out of ``total_work``.
 
-    ``lane_steps_per_unit`` turns units into lane-steps for the speed (None when a unit is
-    simulated time, as with adaptive steps: the speed is then cells/s).
+    ``speed(units_per_s) -> text`` says what a unit is worth (:func:`lane_steps_speed`,
+    :func:`cells_speed`, :func:`sim_time_speed`).  ``delay``: show nothing for runs shorter than
+    that many seconds.
     """
 
-    def __init__(self, total_work: int, n_cells: int, lane_steps_per_unit: float | None, enabled: bool = True,
-                 stream=None, desc: str = ""):
-        self.total, self.n_cells, self.lsu = int(total_work), n_cells, lane_steps_per_unit
+    def __init__(self, total_work: int, speed=None, enabled: bool = True, stream=None, desc: str = "",
+                 delay: float = 0.0):
+        self.total, self.speed = int(total_work), speed
         self.enabled = enabled
         stream = stream or sys.stderr
         tty = hasattr(stream, "isatty") and stream.isatty()
@@ -64,7 +82,7 @@ class Progress:
             self.bar = tqdm(total=max(self.total, 1), file=stream if tty else _Lines(stream), desc=desc or None,
                             mininterval=0.2 if tty else 10.0, ascii=not tty, dynamic_ncols=tty,
                             bar_format="{desc}{percentage:5.1f}%|{bar:24}| {elapsed}{postfix}",
-                            leave=True, smoothing=0)
+                            leave=True, smoothing=0, delay=delay)
 
     def update(self, done_work: int, note: str = ""):
         now = time.perf_counter()
@@ -80,10 +98,8 @@ class Progress:
             return
         if not math.isfinite(rate):
             speed = "compiling/warming up"
-        elif self.lsu is None:
-            speed = f"{rate * self.n_cells / max(self.total, 1):.3g} cells/s"
         else:
-            speed = f"{rate * self.lsu:.3g} lane-steps/s"
+            speed = self.speed(rate) if self.speed else ""
         self.bar.set_postfix_str(f"{note}  {speed}  ETA {fmt_s(eta)}".strip(), refresh=False)
         self.bar.update(step)
         if done_work >= self.total:
