@@ -100,6 +100,21 @@ def test_invalid_lanes_are_masked_not_raised():
     assert [STATUS[int(s)] for s in r["status"]] == ["ok", "invalid_config"]
     r = bj.rollout({"k_theta": np.array([1.3, 0.3])}, **SHORT)  # |e_θ(0)| ≈ 0.58 ≥ 0.3
     assert [bool(v) for v in r["config_valid"]] == [True, False]
+    assert list(r["invalid_reason"]) == ["", "k_theta must exceed |e_theta(0)| (barrier constraint |e_theta(0)| < k_theta)"]
+
+
+def test_invalid_lanes_carry_no_numbers():
+    """An invalid lane looks invalid everywhere: NaN floats, False flags, 0 counts, its reason."""
+    r = bj.rollout({"k_zeta": np.array([-1.0, 5.0]), "y0": np.array([0.0, 0.0])}, **SHORT)
+    assert list(r["invalid_reason"]) == ["k_zeta must be > 0", ""]
+    assert np.isnan(r["final_position_error"][0]) and np.isfinite(r["final_position_error"][1])
+    assert np.all(np.isnan(r["final_zeta"][0])) and np.all(np.isnan(r["c"][0:1]))
+    for flag in ("numerically_resolved", "blf_held", "pitch_held", "finite", "conditions_hold", "config_valid"):
+        assert not bool(r[flag][0]), flag
+    assert r["n_steps"][0] == 0 and r["n_steps"][1] == 2000
+    assert bool(r["blf_held"][1]) and bool(r["numerically_resolved"][1])
+    r = bj.rollout({"x0": np.array([np.inf, 0.0])}, **SHORT)
+    assert list(r["invalid_reason"]) == ["x0 must be finite", ""] and r["status"][0] == STATUS.index("invalid_config")
 
 
 def test_float32_is_selectable_and_close():

@@ -23,7 +23,8 @@ from ..model.closed_loop import State
 from ..model.references import Reference, get_reference
 from . import certificate, fixed, rk4
 from .carry import field, initial
-from .config import (DEFAULT_CHECK_EVERY, DEFAULT_DT, DEFAULT_DT_MAX, DEFAULT_HORIZON, SimConfig, make_config)
+from .config import (DEFAULT_CHECK_EVERY, DEFAULT_DT, DEFAULT_DT_MAX, DEFAULT_HORIZON, STATUS, SimConfig,
+                     make_config)
 from .devices import lane_devices, lane_sharding, split_plan
 from .schemes import compiled
 
@@ -125,7 +126,8 @@ def run_flat(flat: Mapping[str, np.ndarray], cfg: SimConfig, progress: Callable 
             if el > 0:  # next segment sized from this one's rate (the first includes compilation)
                 seg = max(1, min(n_calls, int(n_done * segment_s / el)))
     out, rec = finalize(carry, p, tm)
-    out = jax.tree_util.tree_map(lambda a: np.asarray(a)[:n_lanes], out)
+    out = mask_invalid(jax.tree_util.tree_map(lambda a: np.asarray(a)[:n_lanes], out),
+                       invalid_reasons({k: np.asarray(v)[:n_lanes] for k, v in flat.items()}, cfg.reference))
     if rec is not None:
         rec = (np.asarray(rec.t)[:n_lanes],
                State(*(np.stack([np.asarray(c)[:n_lanes] for c in v], axis=-1) for v in rec.x)))
@@ -142,8 +144,9 @@ def rollout(params: Mapping[str, Any] | P.Params | None = None, *, preset: str |
     ``params`` maps canonical names (see :mod:`blfdsc_jax.model.params`) to scalars or arrays; all
     arrays broadcast together into the batch shape (``K_eta``/``A_eta`` take a trailing axis of 3
     or one value).  Names left out take the ``preset``'s values.  No validation error is raised
-    for an individual lane: invalid lanes come back with ``config_valid = False`` and
-    ``status = "invalid_config"`` (see :data:`STATUS`); a NaN in one lane never touches another.
+    for an individual lane: an invalid lane comes back with ``status = "invalid_config"``, its
+    rule in ``invalid_reason``, and metrics that carry no information (NaN, False, 0:
+    :func:`mask_invalid`); a NaN in one lane never touches another.
     ``devices`` (all local devices by default) spreads the lanes, see :func:`run_flat`; it changes
     results by round-off only.  ``dt="auto"`` lets every lane pick its own step from the closed
     loop's stiffness, at most ``dt_max`` (:class:`SimConfig`); the ``n_steps`` and ``min_dt``
@@ -232,6 +235,46 @@ def validate_single(values: Mapping[str, np.ndarray], reference="involute") -> N
             f"k_theta must exceed the initial pitch error |e_theta(0)| = |theta_d(0) - theta0| = {e0:.4g} "
             f"(barrier constraint |e_theta(0)| < k_theta), got k_theta = {kt:.4g}")
 
+
+BARRIER_RULE = "k_theta must exceed |e_theta(0)| (barrier constraint |e_theta(0)| < k_theta)"
+
+
+def invalid_reasons(flat: Mapping[str, np.ndarray], reference="involute") -> np.ndarray:
+    """Per lane of flat canonical arrays: '' if valid, else the first rule it breaks (MODEL.md)."""
+    n = len(next(iter(flat.values())))
+    reasons = np.full(n, "", dtype=object)
+    for rule, mask in P.invalid_reasons(flat).items():
+        mask = np.broadcast_to(np.asarray(mask), (n,))
+        reasons[(reasons == "") & mask] = rule
+    ok = reasons == ""
+    e0 = np.full(n, np.nan)
+    if ok.any():
+        sub = {k: np.asarray(v)[ok] for k, v in flat.items()}
+        e0[ok] = initial_pitch_error(sub, preset=None, reference=reference)
+    reasons[ok & ~(e0 < np.asarray(flat["k_theta"]))] = BARRIER_RULE
+    return reasons.astype(str)
+
+
+def mask_invalid(out: dict, reasons: np.ndarray) -> dict:
+    """Metrics of invalid lanes carry no information: floats NaN, booleans False, counts 0, status
+    ``invalid_config``; ``invalid_reason`` is added (empty for valid lanes)."""
+    bad = np.asarray(reasons) != ""
+    res = {}
+    for k, v in out.items():
+        v = np.array(v)
+        if bad.any():
+            m = bad.reshape(bad.shape + (1,) * (v.ndim - 1))
+            if k == "status":
+                v = np.where(bad, STATUS.index("invalid_config"), v).astype(v.dtype)
+            elif v.dtype.kind in "fc":
+                v = np.where(m, np.nan, v)
+            elif v.dtype == bool:
+                v = np.where(m, False, v)
+            else:
+                v = np.where(m, 0, v).astype(v.dtype)
+        res[k] = v
+    res["invalid_reason"] = np.asarray(reasons).astype(str)
+    return res
 
 
 def trajectory_signals(res: Result) -> dict[str, np.ndarray]:

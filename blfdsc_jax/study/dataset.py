@@ -66,6 +66,8 @@ def assemble(st: Study, out_dir: str, flat, reasons, cfg, devices=None, order=No
     coords = {a.name: (a.name, a.values) for a in st.axes}
     ds = xr.Dataset(coords=coords)
     for k, v in data.items():
+        if k == "invalid_reason":  # the engine's reasons (the same rules) are written below
+            continue
         vec = v.ndim == 2
         arr = v.reshape(shape + ((3,) if vec else ()))
         vmask = valid.reshape(shape + ((1,) if vec else ()))

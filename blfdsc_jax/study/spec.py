@@ -20,7 +20,7 @@ import numpy as np
 from ..model import params as P
 from ..model.references import REFERENCES
 from ..sim.config import DEFAULT_DT_MAX, validate_time
-from ..sim.rollout import initial_pitch_error
+from ..sim import rollout as R
 
 MAX_CHUNKS = 10_000
 """A grid needing more chunk files than this is refused (raise ``chunk``)."""
@@ -329,16 +329,4 @@ def grid_values(st: Study) -> dict[str, np.ndarray]:
 
 def invalid_reasons(st: Study, flat: Mapping[str, np.ndarray]) -> np.ndarray:
     """Per cell: '' if valid, else the first rule it breaks (MODEL.md's invalid configurations)."""
-    n = st.n_cells
-    reasons = np.full(n, "", dtype=object)
-    for rule, mask in P.invalid_reasons(flat).items():
-        mask = np.broadcast_to(np.asarray(mask), (n,))
-        reasons[(reasons == "") & mask] = rule
-    ok = reasons == ""
-    e0 = np.full(n, np.nan)
-    if ok.any():
-        sub = {k: v[ok] for k, v in flat.items()}
-        e0[ok] = initial_pitch_error(sub, preset=None, reference=st.reference)
-    bad_barrier = ok & ~(e0 < flat["k_theta"])
-    reasons[bad_barrier] = "k_theta must exceed |e_theta(0)| (barrier constraint |e_theta(0)| < k_theta)"
-    return reasons.astype(str)
+    return R.invalid_reasons(flat, st.reference)
