@@ -69,7 +69,7 @@ def batch_functions(prog: Program):
     def lane_step(x, k1, acc, rec, p, t, h, t1, tm: Timing):
         x1 = rk4_step(field(p, ref), t, x, h, k1)
         k1n, obs = f_obs(p, ref)(t1, x1)
-        acc = metrics.update(acc, obs, x1, t1, 0.75 * tm.horizon, p.gains.k_theta, weight=h)
+        acc = metrics.update(acc, obs, x1, t1, 0.75 * tm.horizon, p.gains.k_theta)
         return x1, k1n, acc, record.take(rec, t1, x1, tm.record_every, tm.horizon, acc.alive & (h > 0))
 
     def stab(lam, ok):

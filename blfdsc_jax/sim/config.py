@@ -26,8 +26,19 @@ Zero in exact arithmetic for a stable step; 1e-9 absorbs eigenvalue round-off (f
 21×21 Jacobian with entries up to ~1e5) without admitting a growth that matters over 1e6 steps
 (1e6 · 1e-9 = 1e-3 relative)."""
 
-SCHEMES = ("rk4",)
-"""Step schemes: ``rk4`` (classical RK4, fixed step or ``dt = "auto"``)."""
+SCHEMES = ("rk4", "rodas5p", "rodas4p", "rodas4")
+"""Step schemes: ``rk4`` (classical RK4, fixed step or ``dt = "auto"``, the default) and the
+L-stable Rosenbrock methods of :mod:`blfdsc_jax.sim.tableaus` (adaptive with ``dt = "auto"``, the
+default for them, or a fixed step)."""
+STIFF_ALIAS = "rodas5p"
+"""What ``scheme = "stiff"`` means (chosen by measurement: README, "The stiff scheme")."""
+STIFF_RTOL, STIFF_ATOL = 1e-7, 1e-9
+"""Default tolerances of the adaptive stiff scheme (per state component, Hairer's RMS norm)."""
+STIFF_DT_MAX = 0.05
+"""Default largest step of the stiff scheme (s): its error estimate does not see the dense output
+between steps, so steps are capped (README, "The stiff scheme")."""
+DEFAULT_SAMPLE_DT = 1e-3
+"""Spacing (s) of the metric samples of the stiff scheme, taken from its dense output."""
 
 STATUS = ("ok", "barrier_breached", "filter_escaped", "pitch_exceeded", "numerically_unresolved", "invalid_config")
 """Codes of the ``status`` metric, in order."""
@@ -57,7 +68,7 @@ class Program:
     """
 
     scheme: str
-    auto: bool
+    auto: bool  # RK4: dt = "auto"; stiff: adaptive steps
     reference: Reference
     block: int
     dtype: str
@@ -67,12 +78,16 @@ class Program:
 
 
 class Timing(NamedTuple):
-    """A run's times and counts, traced (replicated over lanes and devices)."""
+    """A run's times, counts and tolerances, traced (replicated over lanes and devices)."""
 
     horizon: Any  # s
     dt: Any  # s: the fixed step taken, or dt_max with dt = "auto"
     n_steps: Any  # int32: steps of a fixed-step run (0 with dt = "auto")
     record_every: Any  # s: spacing of the recorded samples (0 when not recording)
+    rtol: Any  # stiff scheme, adaptive
+    atol: Any
+    sample_dt: Any  # s: stiff scheme, spacing of the metric samples
+    n_samples: Any  # int32: the last sample index (the grid is min(j sample_dt, horizon), j = 0..n)
 
 
 @dataclass(frozen=True)
@@ -88,21 +103,39 @@ class SimConfig:
     """
 
     horizon: float = DEFAULT_HORIZON  # s
-    dt: float | str = DEFAULT_DT  # s, rounded so that horizon/dt is an integer; or "auto"
+    dt: float | str | None = None  # s, rounded so that horizon/dt is an integer; or "auto"; None: the scheme's
     reference: Reference = field(default_factory=lambda: get_reference("involute"))
     check_every: int = DEFAULT_CHECK_EVERY  # steps between stability checks
     record: bool = False  # keep the trajectory (RECORD_SAMPLES samples, or one every record_every s)
     dtype: str = "float64"
     unroll: int = 1  # lax.scan unroll of the inner RK4 loop
-    dt_max: float = DEFAULT_DT_MAX  # s, "auto" only
+    dt_max: float | None = None  # s, "auto" only; None: the scheme's (2.5e-4 RK4, 0.05 stiff)
     safety: float = AUTO_SAFETY  # "auto" only
     record_every: float | None = None  # s, with record=True
     scheme: str = "rk4"
+    rtol: float = STIFF_RTOL  # stiff scheme, dt = "auto"
+    atol: float = STIFF_ATOL
+    sample_dt: float = DEFAULT_SAMPLE_DT  # s, stiff scheme
 
     def __post_init__(self):
-        validate_time(self.horizon, self.dt, self.dt_max)
+        if self.scheme == "stiff":
+            object.__setattr__(self, "scheme", STIFF_ALIAS)
         if self.scheme not in SCHEMES:
-            raise P.ParameterError(f"scheme must be one of {', '.join(SCHEMES)}, got {self.scheme!r}")
+            raise P.ParameterError(f"scheme must be one of stiff, {', '.join(SCHEMES)}, got {self.scheme!r}")
+        if self.dt is None:
+            object.__setattr__(self, "dt", DEFAULT_DT if self.scheme == "rk4" else "auto")
+        if self.dt_max is None:
+            default = DEFAULT_DT_MAX if self.scheme == "rk4" else STIFF_DT_MAX
+            ok = isinstance(self.horizon, (int, float)) and not isinstance(self.horizon, bool) and self.horizon > 0
+            object.__setattr__(self, "dt_max", min(default, self.horizon) if ok else default)
+        validate_time(self.horizon, self.dt, self.dt_max)
+        if self.stiff:
+            for name in ("rtol", "atol", "sample_dt"):
+                v = getattr(self, name)
+                if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v > 0):
+                    raise P.ParameterError(f"{name} must be > 0, got {v!r}")
+            if self.sample_dt > self.horizon:
+                raise P.ParameterError(f"sample_dt must be <= horizon ({self.horizon}), got {self.sample_dt!r}")
         if isinstance(self.check_every, bool) or int(self.check_every) < 1:
             raise P.ParameterError(f"check_every must be a positive integer, got {self.check_every!r}")
         if self.dtype not in ("float64", "float32"):
@@ -116,7 +149,12 @@ class SimConfig:
 
     @property
     def auto(self) -> bool:
+        """RK4: the stiffness-controlled step; stiff scheme: adaptive steps (rtol, atol)."""
         return isinstance(self.dt, str) and self.dt == "auto"
+
+    @property
+    def stiff(self) -> bool:
+        return self.scheme != "rk4"
 
     @property
     def block(self) -> int:
@@ -160,7 +198,16 @@ class SimConfig:
         return self.horizon / (RECORD_SAMPLES - 1)
 
     @property
+    def n_samples(self) -> int:
+        """Stiff scheme: the last index of the metric sample grid min(j sample_dt, horizon)."""
+        return int(math.ceil(self.horizon / self.sample_dt - 1e-9))
+
+    @property
     def dt_text(self) -> str:
+        if self.stiff:
+            steps = (f"adaptive steps <= {self.dt_max:g} s, rtol {self.rtol:g}, atol {self.atol:g}" if self.auto
+                     else f"fixed step {self.step:.3g} s")
+            return f"{self.scheme}, {steps}, metrics sampled every {self.sample_dt:g} s"
         return f"dt auto <= {self.dt_max:g} s" if self.auto else f"dt {self.step:.3g} s"
 
     @property
@@ -172,9 +219,10 @@ class SimConfig:
         """The run-time numbers of this config, as arrays of its dtype (int32 for counts)."""
         dtype = jnp.dtype(self.dtype)
         f = lambda v: jnp.asarray(v, dtype)  # noqa: E731
-        if self.auto:
-            return Timing(f(self.horizon), f(self.dt_max), jnp.asarray(0, jnp.int32), f(self.record_spacing))
-        return Timing(f(self.horizon), f(self.step), jnp.asarray(self.n_steps, jnp.int32), f(self.record_spacing))
+        i = lambda v: jnp.asarray(v, jnp.int32)  # noqa: E731
+        dt, n = (self.dt_max, 0) if self.auto else (self.step, self.n_steps)
+        return Timing(f(self.horizon), f(dt), i(n), f(self.record_spacing), f(self.rtol), f(self.atol),
+                      f(self.sample_dt), i(self.n_samples))
 
     def _fixed(self, what):
         if self.auto:
@@ -201,17 +249,20 @@ def _as_float(v):
     return float(v) if isinstance(v, (int, float, np.number)) and not isinstance(v, bool) else v
 
 
-def make_config(*, horizon=DEFAULT_HORIZON, dt=DEFAULT_DT, reference="involute", check_every=DEFAULT_CHECK_EVERY,
-                record=False, dtype="float64", unroll=1, dt_max=DEFAULT_DT_MAX, safety=AUTO_SAFETY,
-                record_every=None, scheme="rk4") -> SimConfig:
+def make_config(*, horizon=DEFAULT_HORIZON, dt=None, reference="involute", check_every=DEFAULT_CHECK_EVERY,
+                record=False, dtype="float64", unroll=1, dt_max=None, safety=AUTO_SAFETY,
+                record_every=None, scheme="rk4", rtol=STIFF_RTOL, atol=STIFF_ATOL,
+                sample_dt=DEFAULT_SAMPLE_DT) -> SimConfig:
     """A :class:`SimConfig` from loosely typed arguments (numbers coerced, the reference looked up)."""
     if dtype in (np.float64, jnp.float64):
         dtype = "float64"
     elif dtype in (np.float32, jnp.float32):
         dtype = "float32"
-    return SimConfig(horizon=_as_float(horizon), dt=_as_float(dt),
+    opt = lambda v: None if v is None else _as_float(v)  # noqa: E731
+    return SimConfig(horizon=_as_float(horizon), dt=opt(dt),
                      reference=get_reference(reference), check_every=int(check_every), record=bool(record),
-                     dtype=str(dtype), unroll=int(unroll), dt_max=_as_float(dt_max), safety=_as_float(safety),
-                     record_every=None if record_every is None else _as_float(record_every), scheme=str(scheme))
+                     dtype=str(dtype), unroll=int(unroll), dt_max=opt(dt_max), safety=_as_float(safety),
+                     record_every=opt(record_every), scheme=str(scheme), rtol=_as_float(rtol), atol=_as_float(atol),
+                     sample_dt=_as_float(sample_dt))
 
 

@@ -57,7 +57,7 @@ def lane_functions(prog: Program):
             x = rk4_step(f, time(k, tm), x, h, k1)
             t1 = time(k + 1, tm)
             k1, obs = observe(t1, x)
-            acc = metrics.update(acc, obs, x, t1, avg_from, p.gains.k_theta, weight=live.astype(dtype))
+            acc = metrics.update(acc, obs, x, t1, avg_from, p.gains.k_theta)
             rec = record.take(rec, t1, x, tm.record_every, tm.horizon, acc.alive & live)
             return (x, k1, acc, rec), None
 

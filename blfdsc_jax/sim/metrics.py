@@ -110,8 +110,9 @@ class Acc(NamedTuple):
     eps2: Any
     filter_error: Any
     max_zdd_d: Any
-    sq_err_sum: Any
-    sq_err_n: Any
+    sq_err_int: Any  # ∫ ‖e_ζ‖² dt over [t_avg_from, t_last] (trapezoids between samples)
+    sq_err_span: Any  # the length of that interval
+    last_sq_err: Any  # ‖e_ζ‖² at the last sample
     t_nonfinite: Any
     t_breach: Any
     t_escape: Any
@@ -134,26 +135,30 @@ def init(obs: Obs, x, dtype) -> Acc:
         alive=jnp.asarray(True), e_theta0=jnp.abs(obs.e_theta).astype(dtype),
         max_norm_T_d=-inf, max_abs_Tx=-inf, max_abs_Ty=-inf, min_Tz=inf, max_abs_theta=-inf,
         max_abs_e_theta=-inf, delta_hat=-inf, alpha_hat=-inf, eps1=-inf, eps2=-inf, filter_error=-inf,
-        max_zdd_d=-inf, sq_err_sum=zero, sq_err_n=zero, t_nonfinite=inf, t_breach=inf, t_escape=inf,
+        max_zdd_d=-inf, sq_err_int=zero, sq_err_span=zero, last_sq_err=obs.pos_err ** 2, t_nonfinite=inf, t_breach=inf, t_escape=inf,
         rk4_excess=-inf, rk4_stiffness=zero, last_e_f=zero, t_last=zero, x_last=x,
     )
 
 
-def update(acc: Acc, obs: Obs, x, t, t_avg_from, k_theta, weight=1.0) -> Acc:
+def update(acc: Acc, obs: Obs, x, t, t_avg_from, k_theta) -> Acc:
     """Fold one sample (observation ``obs`` of state ``x`` at time t) into the accumulators, only
     while the lane is alive.  The sample at which an event is detected is the last one folded in:
     from there on every metric, the final state included, stays frozen.
 
-    ``weight`` weighs the sample in the RMS error: 1 on a uniform grid, the step that led to it
-    on a variable one (``dt = "auto"``), so the RMS is a time average either way; 0 for a
-    repeated sample (a masked step).
+    The RMS error is a time average, ∫‖e_ζ‖² dt by trapezoids between consecutive samples (the
+    interval that straddles t_avg_from interpolated), so it converges with the sample spacing
+    whatever the scheme's grid; a repeated sample (t unchanged) adds nothing.
     """
     upd = acc.alive & obs.finite
     W = lambda new, old: jnp.where(upd, new, old)  # noqa: E731
     breach = upd & (jnp.abs(obs.e_theta) >= k_theta)
     nonfinite = ~obs.finite & jnp.isinf(acc.t_nonfinite)  # recorded even after another event
     escape = (upd & (obs.e_f_abs >= ESCAPE_E_F)) | (nonfinite & acc.alive & (acc.last_e_f >= ESCAPE_NEAR_E_F))
-    in_avg = upd & (t >= t_avg_from)
+    e2 = obs.pos_err ** 2
+    a = jnp.maximum(acc.t_last, t_avg_from)
+    span = jnp.where(upd, jnp.maximum(t - a, 0.0), 0.0)
+    frac = jnp.where(t > acc.t_last, (a - acc.t_last) / jnp.where(t > acc.t_last, t - acc.t_last, 1.0), 0.0)
+    e2_a = acc.last_sq_err + (e2 - acc.last_sq_err) * frac
     return Acc(
         alive=upd & ~breach & ~escape,
         e_theta0=acc.e_theta0,
@@ -169,8 +174,9 @@ def update(acc: Acc, obs: Obs, x, t, t_avg_from, k_theta, weight=1.0) -> Acc:
         eps2=W(_nanmax(acc.eps2, obs.eta_d_dot), acc.eps2),
         filter_error=W(_nanmax(acc.filter_error, obs.filter_err), acc.filter_error),
         max_zdd_d=W(jnp.maximum(acc.max_zdd_d, obs.zdd_d), acc.max_zdd_d),
-        sq_err_sum=jnp.where(in_avg, acc.sq_err_sum + weight * obs.pos_err ** 2, acc.sq_err_sum),
-        sq_err_n=jnp.where(in_avg, acc.sq_err_n + weight, acc.sq_err_n),
+        sq_err_int=acc.sq_err_int + jnp.where(span > 0, 0.5 * (e2_a + e2) * span, 0.0),
+        sq_err_span=acc.sq_err_span + span,
+        last_sq_err=W(e2, acc.last_sq_err),
         t_nonfinite=jnp.where(nonfinite, t, acc.t_nonfinite),
         t_breach=jnp.where(breach, t, acc.t_breach),
         t_escape=jnp.where(escape, t, acc.t_escape),
@@ -182,11 +188,13 @@ def update(acc: Acc, obs: Obs, x, t, t_avg_from, k_theta, weight=1.0) -> Acc:
     )
 
 
-def finalize(acc: Acc, p, reference, n_steps, min_dt, stalled) -> dict[str, Any]:
+def finalize(acc: Acc, p, reference, n_steps, min_dt, stalled, certified=None) -> dict[str, Any]:
     """The run's metrics and status from its accumulators (one lane).
 
     The final state is the one frozen at the first event (or the horizon): ``acc.x_last`` at
     ``acc.t_last``; ``n_steps``, ``min_dt`` and ``stalled`` are what the scheme reports.
+    ``certified``: the scheme's own certificate; None for RK4, whose certificate is
+    ``rk4_excess <= CERTIFICATE_TOL`` (accumulated by :mod:`blfdsc_jax.sim.certificate`).
     """
     g, v = p.gains, p.vehicle
     x = closed_loop.as_arrays(acc.x_last)
@@ -198,7 +206,8 @@ def finalize(acc: Acc, p, reference, n_steps, min_dt, stalled) -> dict[str, Any]
     out["min_dt"] = min_dt
     out["stalled"] = stalled
     out["final_position_error"] = jnp.sqrt(jnp.sum((zd - x.zeta) ** 2))
-    out["rms_position_error"] = jnp.where(acc.sq_err_n > 0, jnp.sqrt(acc.sq_err_sum / jnp.maximum(acc.sq_err_n, 1.0)),
+    out["rms_position_error"] = jnp.where(acc.sq_err_span > 0,
+                                          jnp.sqrt(acc.sq_err_int / jnp.where(acc.sq_err_span > 0, acc.sq_err_span, 1.0)),
                                           jnp.nan)
     out["max_abs_pitch"] = acc.max_abs_theta
     out["max_abs_e_theta"] = acc.max_abs_e_theta
@@ -229,10 +238,13 @@ def finalize(acc: Acc, p, reference, n_steps, min_dt, stalled) -> dict[str, Any]
     out["pitch_held"] = acc.max_abs_theta < math.pi / 2
     out["rk4_excess"] = acc.rk4_excess
     out["rk4_stiffness_ratio"] = acc.rk4_stiffness
+    out["err_max"] = jnp.asarray(jnp.nan, T.dtype)  # the stiff scheme's certificate (sim.stiff)
+    out["n_rejected"] = jnp.asarray(0, jnp.int32)
+    if certified is None:
+        certified = acc.rk4_excess <= CERTIFICATE_TOL
     event = jnp.minimum(acc.t_breach, acc.t_escape)
     nan_first = acc.t_nonfinite < event  # an escape detected at the blow-up step itself counts as the escape
-    out["numerically_resolved"] = ((acc.rk4_excess <= CERTIFICATE_TOL) & ~(jnp.isfinite(acc.t_nonfinite) & nan_first)
-                                   & ~stalled)
+    out["numerically_resolved"] = certified & ~(jnp.isfinite(acc.t_nonfinite) & nan_first) & ~stalled
     positive = jnp.stack([v.mass, v.Ixx, v.Iyy, v.Izz, g.k_zeta, g.alpha_zeta, g.gamma_zeta, jnp.min(g.K_eta),
                           jnp.min(g.A_eta), g.tau1, g.tau2, g.alpha_tau, g.k_theta])
     out["config_valid"] = (jnp.all(positive > 0) & (jnp.abs(p.init.theta0) < math.pi / 2)

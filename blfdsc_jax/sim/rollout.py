@@ -21,10 +21,10 @@ import numpy as np
 from ..model import closed_loop, params as P
 from ..model.closed_loop import State
 from ..model.references import Reference, get_reference
-from . import certificate, fixed, rk4
+from . import certificate, fixed, rk4, stiff
 from .carry import field, initial
-from .config import (DEFAULT_CHECK_EVERY, DEFAULT_DT, DEFAULT_DT_MAX, DEFAULT_HORIZON, STATUS, SimConfig,
-                     make_config)
+from .config import (DEFAULT_CHECK_EVERY, DEFAULT_HORIZON, DEFAULT_SAMPLE_DT, STATUS, STIFF_ATOL, STIFF_RTOL,
+                     SimConfig, make_config)
 from .devices import lane_devices, lane_sharding, split_plan
 from .schemes import compiled
 
@@ -52,10 +52,14 @@ def lanes_from(values: Mapping[str, Any] | P.Params | None, preset: str | None):
     return res, P.batch_shape(res)
 
 
+MAX_ATTEMPTS = 2_000_000
+"""The stiff scheme's step attempts per run at most; a lane still running then is unresolved."""
+
+
 def progress_units(cfg: SimConfig) -> int:
-    """The ``total`` that :func:`run_flat` reports progress against: block calls with a fixed step,
-    thousandths of the horizon with ``dt = "auto"``."""
-    return 1000 if cfg.auto else fixed.n_block_calls(cfg.n_steps, cfg.block)
+    """The ``total`` that :func:`run_flat` reports progress against: block calls with a fixed RK4
+    step, thousandths of the horizon otherwise."""
+    return 1000 if cfg.auto or cfg.stiff else fixed.n_block_calls(cfg.n_steps, cfg.block)
 
 
 def run_flat(flat: Mapping[str, np.ndarray], cfg: SimConfig, progress: Callable | None = None,
@@ -95,7 +99,24 @@ def run_flat(flat: Mapping[str, np.ndarray], cfg: SimConfig, progress: Callable 
         carry = advance(carry, p, tm, jnp.int32(b0), jnp.int32(b1))
         jax.block_until_ready(carry.x)
 
-    if cfg.auto:  # progress in thousandths of the horizon (the slowest device's time)
+    if cfg.stiff:  # per-lane steps: run until every lane is done, dead or stalled
+        units, done, seg = progress_units(cfg), 0, 1
+        while done * cfg.block < MAX_ATTEMPTS:
+            t0 = _time.perf_counter()
+            run(done, done + seg)
+            done += seg
+            fin = np.asarray(stiff.finished(carry, cfg.horizon))
+            el = _time.perf_counter() - t0
+            if fin[:n_lanes].all():
+                break
+            if progress is not None:
+                t_now = float(np.min(np.where(fin, cfg.horizon, np.asarray(carry.ctl.t))))
+                progress(min(units - 1, int(units * t_now / cfg.horizon)), units)
+            if el > 0:
+                seg = max(1, int(seg * segment_s / el))
+        if progress is not None:
+            progress(units, units)
+    elif cfg.auto:  # progress in thousandths of the horizon (the slowest device's time)
         units, done, seg = progress_units(cfg), 0, 1
         while True:
             t0 = _time.perf_counter()
@@ -135,10 +156,11 @@ def run_flat(flat: Mapping[str, np.ndarray], cfg: SimConfig, progress: Callable 
 
 
 def rollout(params: Mapping[str, Any] | P.Params | None = None, *, preset: str | None = "paper",
-            horizon: float = DEFAULT_HORIZON, dt: float = DEFAULT_DT, reference="involute",
+            horizon: float = DEFAULT_HORIZON, dt: float | str | None = None, reference="involute",
             dtype="float64", check_every: int = DEFAULT_CHECK_EVERY, record: bool = False,
-            unroll: int = 1, devices=None, dt_max: float = DEFAULT_DT_MAX, record_every: float | None = None,
-            scheme: str = "rk4", progress: Callable | None = None) -> Result:
+            unroll: int = 1, devices=None, dt_max: float | None = None, record_every: float | None = None,
+            scheme: str = "rk4", rtol: float = STIFF_RTOL, atol: float = STIFF_ATOL,
+            sample_dt: float = DEFAULT_SAMPLE_DT, progress: Callable | None = None) -> Result:
     """Run a batch of closed-loop rollouts and return their per-lane metrics.
 
     ``params`` maps canonical names (see :mod:`blfdsc_jax.model.params`) to scalars or arrays; all
@@ -148,9 +170,12 @@ def rollout(params: Mapping[str, Any] | P.Params | None = None, *, preset: str |
     rule in ``invalid_reason``, and metrics that carry no information (NaN, False, 0:
     :func:`mask_invalid`); a NaN in one lane never touches another.
     ``devices`` (all local devices by default) spreads the lanes, see :func:`run_flat`; it changes
-    results by round-off only.  ``dt="auto"`` lets every lane pick its own step from the closed
-    loop's stiffness, at most ``dt_max`` (:class:`SimConfig`); the ``n_steps`` and ``min_dt``
-    metrics say what it took.  ``record=True`` keeps the trajectory: ``res.t`` (batch + (n,)) and
+    results by round-off only.  ``scheme``: ``"rk4"`` (default: fixed ``dt``, 2.5e-5 s unless
+    given, or ``dt="auto"``: every batch picks its step from the closed loop's stiffness, at most
+    ``dt_max``) or ``"stiff"`` (an L-stable Rosenbrock method, :mod:`blfdsc_jax.sim.stiff`:
+    per-lane adaptive steps with ``rtol``/``atol`` by default, or a fixed ``dt``; metrics sampled
+    every ``sample_dt`` s from its dense output); the ``n_steps`` and ``min_dt`` metrics say what
+    it took.  ``record=True`` keeps the trajectory: ``res.t`` (batch + (n,)) and
     ``res.trajectory`` (a State of batch + (n, 3) arrays), 1001 samples over the horizon or one
     every ``record_every`` s; :func:`trajectory_signals` derives ζ_d, η_d, e_η, η̃ and T_d from it.
     ``progress(done, total)`` is called as the run advances (:func:`run_flat`).
@@ -158,7 +183,8 @@ def rollout(params: Mapping[str, Any] | P.Params | None = None, *, preset: str |
     import time
 
     cfg = make_config(horizon=horizon, dt=dt, reference=reference, check_every=check_every, record=record,
-                      dtype=dtype, unroll=unroll, dt_max=dt_max, record_every=record_every, scheme=scheme)
+                      dtype=dtype, unroll=unroll, dt_max=dt_max, record_every=record_every, scheme=scheme,
+                      rtol=rtol, atol=atol, sample_dt=sample_dt)
     values, shape = lanes_from(params, preset)
     n = int(np.prod(shape)) if shape else 1
     flat = {k: np.reshape(v, (n,) + ((3,) if k in P.VECTOR_NAMES else ())) for k, v in values.items()}

@@ -1,8 +1,9 @@
 """The compiled program of a rollout: the step scheme chosen by the config, vmapped, sharded, jitted.
 
 Configuration is resolved here, before tracing: the :class:`~blfdsc_jax.sim.config.Program` of a
-config (its static part) selects :mod:`.auto` for ``dt = "auto"``, else the fixed-step scheme of
-:mod:`.fixed`.  One compiled (init, advance, finalize) triple per program and device set.
+config (its static part) selects the scheme: RK4 at a fixed step (:mod:`.fixed`) or with
+``dt = "auto"`` (:mod:`.auto`), or a Rosenbrock method (:mod:`.stiff`).  One compiled
+(init, advance, finalize) triple per program and device set.
 """
 
 from __future__ import annotations
@@ -11,7 +12,7 @@ import functools
 
 import jax
 
-from . import auto, fixed
+from . import auto, fixed, stiff
 from .config import Program, SimConfig
 from .devices import mesh
 
@@ -29,10 +30,10 @@ def compiled(prog: Program, devices: tuple | None = None):
     """
     if isinstance(prog, SimConfig):
         prog = prog.program
-    if prog.auto:
+    if prog.scheme == "rk4" and prog.auto:
         v_init, v_adv, v_fin = auto.batch_functions(prog)
     else:
-        init, advance, finalize = fixed.lane_functions(prog)
+        init, advance, finalize = (fixed if prog.scheme == "rk4" else stiff).lane_functions(prog)
         v_init = jax.vmap(init, in_axes=(0, None))
         v_adv = jax.vmap(advance, in_axes=(0, 0, None, None, None))
         v_fin = jax.vmap(finalize, in_axes=(0, 0, None))
