@@ -9,7 +9,7 @@ from __future__ import annotations
 from .accuracy import err_vs_ref
 from .harness import CpuMeter
 from .plan import DT
-from .project import lane_values
+from .project import lane_values, per_axis_lanes
 
 
 def bench_numpy(model, plan, zref_short):
@@ -25,7 +25,8 @@ def bench_numpy(model, plan, zref_short):
     rng = np.random.default_rng(0)
     B = 16
     vals = lane_values(B, theta0=rng.uniform(-1.2, 1.2, B), phi0=rng.uniform(-0.5, 0.5, B),
-                       psi0=rng.uniform(-0.5, 0.5, B), K_eta=rng.uniform(10, 30, (B, 3)), x0=rng.normal(size=B))
+                       psi0=rng.uniform(-0.5, 0.5, B), K_eta=per_axis_lanes(rng.uniform(10, 30, (B, 3))),
+                       x0=rng.normal(size=B))
     p = model.to_params(vals)
     x0 = jax.vmap(model.initial_state)(p)
     X0 = np.concatenate([np.asarray(a).T for a in x0], axis=0)

@@ -36,6 +36,13 @@ def lane_values(B, **extra):
     return P.broadcast(P.resolve(vals, preset="paper"))
 
 
+def per_axis_lanes(values):
+    """K_eta / A_eta with one value per lane and Euler axis, from an array of shape (B, 3)."""
+    from blfdsc_jax.model import params as P
+
+    return P.per_axis.of(values)
+
+
 def lane_params(B, dtype="float64", **extra):
     """The Params pytree of ``lane_values(B, **extra)`` in ``dtype``."""
     import jax.numpy as jnp

@@ -25,7 +25,7 @@ COMPILATION_CACHE = _cache.enable()
 from .provenance import __version__  # noqa: E402
 
 from .model.params import (CANONICAL_NAMES, DEFAULTS, PRESETS, Params, ParameterError,  # noqa: E402
-                           make_params)
+                           make_params, per_axis)
 from .model.references import REFERENCES, Reference, get_reference  # noqa: E402
 from .model.closed_loop import State, vector_field, initial_state  # noqa: E402
 from .sim.config import STATUS, SimConfig  # noqa: E402
@@ -35,7 +35,7 @@ from .study.engine import run_study  # noqa: E402
 from .study.dataset import load_results  # noqa: E402
 
 __all__ = [
-    "CANONICAL_NAMES", "DEFAULTS", "PRESETS", "Params", "ParameterError", "make_params",
+    "CANONICAL_NAMES", "DEFAULTS", "PRESETS", "Params", "ParameterError", "make_params", "per_axis",
     "REFERENCES", "Reference", "get_reference", "State", "vector_field", "initial_state",
     "STATUS", "Result", "SimConfig", "initial_pitch_error", "rollout", "Study", "StudyError", "load_study",
     "run_study", "load_results", "__version__",

@@ -33,9 +33,29 @@ def test_simulate_json_contract(capsys):
 
 
 def test_simulate_set_and_summary(capsys):
-    code, out, err = run_cli(capsys, "simulate", *FAST, "--set", "K_eta=15,20,25", "--set", "theta0=0.4")
+    """The summary says what was run: the settings, and the parameters that differ from the preset
+    (a --set equal to the preset's value is not a difference; K_eta=a,b,c is one run, per axis)."""
+    code, out, err = run_cli(capsys, "simulate", *FAST, "--set", "K_eta=15,20,25", "--set", "theta0=0.4",
+                             "--set", "k_zeta=10", "--set", "A_eta=60,60,60")
     assert code == 0
     assert "numerically resolved" in out and "k_req" in out
+    lines = out.splitlines()
+    assert lines[0] == ("BLF-DSC closed loop: preset paper with K_eta = (15, 20, 25), A_eta = 60, theta0 = 0.4, "
+                        "reference involute")
+    settings = next(line for line in lines if line.strip().startswith("settings"))
+    assert "reference involute" in settings and "horizon 0.05 s" in settings and "dt 2.5e-05 s" in settings
+    assert "2000 RK4 steps" in settings and "float64" in settings
+    params = next(line for line in lines if line.strip().startswith("parameters"))
+    assert params.split(None, 1)[1] == "K_eta = (15, 20, 25), A_eta = 60, theta0 = 0.4 (the others as preset paper)"
+    assert "run ended                     at the horizon, t = 0.05 s" in out
+    assert "up to t =" not in out  # no event: no qualifier
+
+
+def test_simulate_summary_without_overrides(capsys):
+    code, out, err = run_cli(capsys, "simulate", *FAST, "--preset", "level")
+    assert code == 0
+    assert out.splitlines()[0] == "BLF-DSC closed loop: preset level, reference involute"
+    assert "parameters                    all as preset level" in out
 
 
 def test_simulate_plots(tmp_path, capsys):
@@ -46,6 +66,127 @@ def test_simulate_plots(tmp_path, capsys):
     for n in names:
         with open(tmp_path / "figs" / n, "rb") as fh:
             assert fh.read(8) == b"\x89PNG\r\n\x1a\n"
+
+
+ESCAPE = ["--reference", "involute_printed", "--set", "theta0=0", "--horizon", "0.05", "--dt", "2.5e-5"]
+"""A run whose filter (11) escapes at t ≈ 0.0228 s (the printed y_d has ẏ_d(0) = −5; test_rollout.py)."""
+
+
+@pytest.fixture
+def figure_spy(monkeypatch):
+    """Every figure simulate saves, kept open for inspection (and still written), and the arguments
+    simulation_figures got."""
+    from blfdsc_jax.study import figures
+
+    saved, calls = {}, []
+    real_figures = figures.simulation_figures
+
+    def save(fig, path, dpi=130):
+        saved[os.path.basename(path)] = fig
+        fig.savefig(path, dpi=40)
+        return path
+
+    def spy(res, signals, out_dir, title="", event=None):
+        calls.append(dict(res=res, title=title, event=event))
+        return real_figures(res, signals, out_dir, title=title, event=event)
+
+    monkeypatch.setattr(figures, "save_png", save)
+    monkeypatch.setattr(figures, "simulation_figures", spy)
+    yield saved, calls
+    import matplotlib.pyplot as plt
+
+    for fig in saved.values():
+        plt.close(fig)
+
+
+def _title(fig):
+    return " ".join(fig.axes[0].get_title().split())  # long titles are wrapped
+
+
+def _vertical_lines(ax):
+    return [float(line.get_xdata()[0]) for line in ax.get_lines()
+            if len(line.get_xdata()) == 2 and line.get_xdata()[0] == line.get_xdata()[1]]
+
+
+def test_first_event_ends_the_summary_and_is_marked_in_the_figures(capsys, tmp_path, figure_spy):
+    """A run that ends at an event says so (the metrics are up to then, not "blf held: yes" over the
+    horizon), and every time axis of the figures marks the event at its time."""
+    saved, calls = figure_spy
+    code, out, err = run_cli(capsys, "simulate", *ESCAPE, "--plot", str(tmp_path / "figs"))
+    assert code == 0
+    res = calls[0]["res"]
+    t_esc = float(res["t_filter_escaped"])
+    assert 0.0 < t_esc < 0.05
+    assert calls[0]["event"] == ("filter (11) escaped", t_esc)
+    assert calls[0]["title"] == "preset paper with theta0 = 0, reference involute_printed"
+    ended = next(line for line in out.splitlines() if line.strip().startswith("run ended"))
+    assert f"filter (11) escaped at t = {t_esc:.4g} s; every metric below is up to then" in ended
+    assert f"(blf held up to t = {t_esc:.4g} s: yes)" in out
+    assert "status                        filter_escaped" in out
+    for name in ("fig2b_attitude.png", "fig3a_filter.png", "fig3b_filter_error.png"):
+        fig = saved[name]
+        for ax in fig.axes:
+            assert _vertical_lines(ax) == [t_esc], name
+            assert ax.get_xlim() == (0.0, 0.05), name  # the time axis spans the horizon
+        assert _title(fig).endswith("(preset paper with theta0 = 0, reference involute_printed)"), name
+        texts = [t.get_text() for ax in fig.axes for t in ax.texts]
+        assert f"filter (11) escaped, t = {t_esc:.4g} s" in texts, name
+    legend = [t.get_text() for t in saved["fig2a_position.png"].axes[0].get_legend().get_texts()]
+    assert f"filter (11) escaped, t = {t_esc:.4g} s" in legend
+
+
+def test_run_without_event_has_no_marks_and_titles_with_overrides(capsys, tmp_path, figure_spy):
+    saved, calls = figure_spy
+    code, out, err = run_cli(capsys, "simulate", *FAST, "--set", "K_eta=15,20,25", "--plot", str(tmp_path / "f"))
+    assert code == 0
+    assert calls[0]["event"] is None
+    for name, fig in saved.items():
+        assert _title(fig).endswith("(preset paper with K_eta = (15, 20, 25), reference involute)"), name
+        if name != "fig2a_position.png":
+            assert all(_vertical_lines(ax) == [] for ax in fig.axes), name
+
+
+def test_first_event_json(capsys):
+    code, out, err = run_cli(capsys, "simulate", *ESCAPE, "--json")
+    obj = json.loads(out)
+    assert obj["status"] == "filter_escaped"
+    assert obj["first_event"] == {"event": "filter_escaped", "t": obj["t_filter_escaped"]}
+    # the library freezes every metric, the final state included, at the event
+    assert obj["t_end"] <= obj["t_filter_escaped"] < 0.05
+    assert obj["config"]["changed"] == {"theta0": 0.0}
+    code, out, err = run_cli(capsys, "simulate", *FAST, "--json")
+    assert json.loads(out)["first_event"] is None and json.loads(out)["config"]["changed"] == {}
+
+
+def test_first_event_is_the_earliest_and_a_blow_up_at_an_escape_is_the_escape():
+    from blfdsc_jax.cli.simulate import first_event
+
+    inf = float("inf")
+
+    def times(escape, breach, nonfinite):
+        return {"t_filter_escaped": escape, "t_barrier_breached": breach, "t_nonfinite": nonfinite}
+
+    assert first_event(times(inf, inf, inf)) is None
+    assert first_event(times(inf, 1.5, inf)) == ("barrier_breached", "barrier breached (|e_theta| reached k_theta)", 1.5)
+    assert first_event(times(2.0, 1.5, 1.0))[0] == "nonfinite"
+    assert first_event(times(0.5, inf, 0.5))[0] == "filter_escaped"  # same step: the metrics call it an escape
+
+
+def test_record_every_sets_the_plot_sampling(capsys, tmp_path, figure_spy):
+    saved, calls = figure_spy
+    code, out, err = run_cli(capsys, "simulate", *FAST, "--record-every", "0.0025", "--json", "--plot", str(tmp_path))
+    assert code == 0
+    assert json.loads(out)["config"]["record_every"] == 0.0025
+    t = calls[0]["res"].t
+    assert t.shape == (21,)  # 0, 0.0025, ..., 0.05
+    # samples at the first step point at or after each grid time; 0.0025 is 100 steps of 2.5e-5
+    assert abs(t[1] - 0.0025) < 1e-12 and abs(t[-1] - 0.05) < 1e-12
+
+
+def test_record_every_needs_plot(capsys):
+    code, out, err = run_cli(capsys, "simulate", *FAST, "--record-every", "0.01")
+    assert code == 2 and out == ""
+    assert err.strip() == "blfdsc: error: record_every sets the sampling of the --plot figures: give --plot DIR with it"
 
 
 BAD = [
@@ -69,6 +210,12 @@ BAD = [
     (["--set", "k_zeta"], "--set takes NAME=VALUE"),
     (["--reference", "spiral"], "reference must be one of"),
     (["--preset", "nope"], "preset must be one of"),
+    (["--set", "k_zeta=1,2,3"], "--set k_zeta: takes one number"),
+    (["--set", "K_eta=15,20"], "--set K_eta: takes one number or three comma-separated numbers"),
+    (["--record-every", "0"], "record_every must be > 0"),
+    (["--record-every", "-0.1"], "record_every must be > 0"),
+    (["--record-every", "20"], "record_every must be > 0 and <= horizon"),
+    (["--record-every", "often"], "record_every must be a number"),
 ]
 
 

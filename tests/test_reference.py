@@ -22,6 +22,12 @@ CASES = {
 }
 
 
+def _api(params):
+    """The same run for bj.rollout: the reference takes a list of three for K_eta/A_eta as the three
+    Euler axes, the API reads a plain list as lanes and wants bj.per_axis for that."""
+    return {k: bj.per_axis(*v) if isinstance(v, list) else v for k, v in params.items()}
+
+
 @functools.lru_cache(maxsize=None)
 def _reference_final(case):
     params, reference, horizon = CASES[case]
@@ -37,7 +43,7 @@ def test_final_state_matches_independent_reference(case, dt):
     params, reference, horizon = CASES[case]
     r = _reference_final(case)
     assert r["success"] and r["status"] == "ok"
-    j = bj.rollout(params, preset="paper", reference=reference, horizon=horizon, dt=dt)
+    j = bj.rollout(_api(params), preset="paper", reference=reference, horizon=horizon, dt=dt)
     assert bool(j["numerically_resolved"])
     np.testing.assert_allclose(j["final_zeta"], r["zeta"][-1], rtol=0, atol=1e-6)
     np.testing.assert_allclose(j["final_zeta_dot"], r["zeta_dot"][-1], rtol=0, atol=1e-5)
@@ -54,7 +60,7 @@ def test_measured_bounds_match_reference():
     """
     params, reference, horizon = CASES["diagonal_gains"]
     m = ref.reference_metrics(params, reference, horizon, n_samples=30001, method="LSODA", rtol=1e-10, atol=1e-10)
-    j = bj.rollout(params, preset="paper", reference=reference, horizon=horizon, dt=2.5e-5)
+    j = bj.rollout(_api(params), preset="paper", reference=reference, horizon=horizon, dt=2.5e-5)
     for key in ("c", "S_x", "S_y", "delta_hat"):
         ours, theirs = float(j[key]), float(m[key])
         assert theirs <= ours * (1 + 1e-7) + 1e-9, key
@@ -70,7 +76,7 @@ def test_filter_escape_time_matches_reference():
     params = dict(ref.PAPER, theta0=0.3)
     r = ref.reference_rollout(params, "helix", 0.2, t_eval=np.linspace(0, 0.2, 201), method="LSODA")
     assert r["status"] == "auxiliary filter escaped"
-    j = bj.rollout(params, preset="paper", reference="helix", horizon=0.2, dt=2.5e-5)
+    j = bj.rollout(_api(params), preset="paper", reference="helix", horizon=0.2, dt=2.5e-5)
     assert bool(j["filter_escaped"]) and bj.STATUS[int(j["status"])] == "filter_escaped"
     # detected at the first step point past the blow-up: within two steps of the reference's time
     assert abs(float(j["t_filter_escaped"]) - float(r["t_event"])) <= 2 * 2.5e-5

@@ -47,7 +47,7 @@ def test_batched_equals_single_lane():
 
 def test_grid_broadcasting_shapes():
     res = bj.rollout({"k_zeta": np.array([5.0, 8.0])[:, None], "theta0": np.array([0.0, 0.5, 1.0])[None, :],
-                      "K_eta": [15.0, 20.0, 25.0]}, **SHORT)
+                      "K_eta": bj.per_axis(15.0, 20.0, 25.0)}, **SHORT)
     assert res.batch_shape == (2, 3)
     assert res["max_abs_pitch"].shape == (2, 3)
     assert res["final_eta"].shape == (2, 3, 3)

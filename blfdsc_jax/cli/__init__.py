@@ -1,4 +1,5 @@
-"""Command line: ``blfdsc simulate``, ``blfdsc sweep``, ``blfdsc plot``; one module per command.
+"""Command line: ``blfdsc simulate``, ``blfdsc sweep``, ``blfdsc plot``, ``blfdsc list``; one module
+per command.
 
 Each command module has ``add_parser(subparsers)`` and ``run(args) -> exit code``; the shared
 parsing lives in :mod:`.common`.  Bad input ends with one line ``blfdsc: error: ...`` on stderr and
@@ -12,14 +13,17 @@ import sys
 from typing import Sequence
 
 from ..model import params as P
-from . import plot, simulate, sweep
+from ..provenance import __version__
+from . import listing, plot, simulate, sweep
 from .common import EXIT_USAGE, UsageError, _Parser
 
-COMMANDS = {"simulate": simulate, "sweep": sweep, "plot": plot}
+COMMANDS = {"simulate": simulate, "sweep": sweep, "plot": plot, "list": listing}
 
 
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="blfdsc", description="BLF-DSC quadrotor closed loop: simulations and gain-condition sweeps.")
+    parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}",
+                        help="print the package version and exit")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     for module in COMMANDS.values():
         module.add_parser(sub)

@@ -26,7 +26,8 @@ class _Parser(argparse.ArgumentParser):
 
 
 def parse_value(name: str, text: str) -> Any:
-    """A --set value: a number, ``eq19`` for alpha_tau, or ``a,b,c`` for K_eta / A_eta."""
+    """A --set value: a number, ``eq19`` for alpha_tau, or ``a,b,c`` for K_eta / A_eta: the three
+    Euler axes φ, θ, ψ (a :class:`~blfdsc_jax.model.params.per_axis`; one lane, never three)."""
     text = text.strip()
     if name == "alpha_tau" and text.lower() == P.EQ19:
         return P.EQ19
@@ -36,7 +37,7 @@ def parse_value(name: str, text: str) -> Any:
             raise UsageError(f"--set {name}: takes one number, got {text!r}")
         if len(parts) != 3:
             raise UsageError(f"--set {name}: takes one number or three comma-separated numbers, got {text!r}")
-        return [parse_number(name, s) for s in parts]
+        return P.per_axis(*(parse_number(name, s) for s in parts))
     return parse_number(name, text)
 
 
@@ -73,10 +74,10 @@ def parse_time(name: str, text: str | None, default: float | None) -> float | No
 
 
 def jsonable(v):
+    """A metric or parameter as JSON: booleans, integers and strings as they are, floats with the
+    non-finite ones (e.g. "never" times) as ``null``."""
     a = np.asarray(v)
-    if a.dtype == bool:
-        return a.tolist()
-    if np.issubdtype(a.dtype, np.integer):
+    if a.dtype == bool or a.dtype.kind in "iuUS":
         return a.tolist()
     f = a.astype(float)
     if f.ndim == 0:

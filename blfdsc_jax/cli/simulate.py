@@ -17,14 +17,18 @@ def add_parser(sub):
     s = sub.add_parser("simulate", help="one closed-loop run: metrics, optional Fig. 2/3 plots")
     s.add_argument("--preset", default="paper", help=f"parameter preset: {', '.join(P.PRESETS)} (default paper)")
     reference_arg(s)
-    s.add_argument("--set", action="append", metavar="NAME=VALUE", help="override a parameter (repeatable)")
+    s.add_argument("--set", action="append", metavar="NAME=VALUE",
+                   help="override a parameter (repeatable; blfdsc list params; K_eta=a,b,c sets the three axes)")
     s.add_argument("--horizon", default=None, metavar="T", help=f"simulated time in s (default {DEFAULT_HORIZON:g})")
     s.add_argument("--dt", default=None, metavar="DT|auto",
                    help=f"RK4 step in s (default {DEFAULT_DT:g}), or auto: stiffness-controlled, certified")
     s.add_argument("--dt-max", default=None, metavar="S", help="largest step of --dt auto (default 2.5e-4 s)")
-    s.add_argument("--dtype", default="float64", choices=("float64", "float32"))
+    s.add_argument("--dtype", default="float64", choices=("float64", "float32"),
+                   help="floating-point precision (default float64; float32 is an opt-in, see README, Precision)")
     s.add_argument("--json", action="store_true", help="print exactly one JSON object on stdout")
     s.add_argument("--plot", default=None, metavar="DIR", help="write the Fig. 2 and Fig. 3 PNGs into DIR")
+    s.add_argument("--record-every", default=None, metavar="S",
+                   help="with --plot: seconds between plotted samples, > 0 and <= horizon (default: horizon/1000)")
 
 
 def run(args) -> int:
@@ -34,6 +38,9 @@ def run(args) -> int:
     dt = "auto" if args.dt == "auto" else parse_time("dt", args.dt, C.DEFAULT_DT)
     dt_max = parse_time("dt_max", args.dt_max, C.DEFAULT_DT_MAX)
     C.validate_time(horizon, dt, dt_max)
+    record_every = parse_time("record_every", args.record_every, None)
+    if record_every is not None and args.plot is None:
+        raise UsageError("record_every sets the sampling of the --plot figures: give --plot DIR with it")
     ref = args.reference or "involute"
     from ..model.references import get_reference
 
@@ -45,7 +52,8 @@ def run(args) -> int:
     values = P.broadcast(P.resolve(sets, preset=args.preset))
     R.validate_single(values, reference=ref)
     record = args.plot is not None
-    cfg = C.make_config(horizon=horizon, dt=dt, dt_max=dt_max, reference=ref, dtype=args.dtype, record=record)
+    cfg = C.make_config(horizon=horizon, dt=dt, dt_max=dt_max, reference=ref, dtype=args.dtype, record=record,
+                        record_every=record_every)
     if not args.json:
         steps = "stiffness-controlled RK4 steps" if cfg.auto else f"{cfg.n_steps} RK4 steps"
         print(f"simulating {horizon:g} s at {cfg.dt_text} ({steps}, {args.dtype}); compiling on the first run "
@@ -56,19 +64,60 @@ def run(args) -> int:
     speed = sim_time_speed(horizon / units) if cfg.auto else lane_steps_speed(cfg.n_steps / units)
     bar = Progress(units, speed, stream=sys.stderr, desc="simulate ", delay=2.0)
     res = R.rollout(values, preset=None, horizon=horizon, dt=dt, dt_max=dt_max, reference=ref, dtype=args.dtype,
-                    record=record, progress=lambda done, total: bar.update(done))
+                    record=record, record_every=record_every, progress=lambda done, total: bar.update(done))
     bar.close()
+    changed = changed_parameters(res.params, args.preset)
     plots = []
     if record:
         from ..study import figures
 
         sig = R.trajectory_signals(res)
-        plots = figures.simulation_figures(res, sig, args.plot, title=f"{args.preset}, {ref}")
+        event = first_event(res)
+        plots = figures.simulation_figures(res, sig, args.plot, title=run_label(args.preset, ref, changed),
+                                           event=None if event is None else event[1:])
     if args.json:
-        print(json.dumps(result_json(res, sets, args, ref, plots)))
+        print(json.dumps(result_json(res, changed, args, ref, plots)))
     else:
-        print(summary_text(res, ref, args.preset, plots))
+        print(summary_text(res, ref, args.preset, changed, plots))
     return 0
+
+
+def changed_parameters(values, preset: str) -> dict[str, np.ndarray]:
+    """The resolved parameters of a run that differ from its preset's (canonical name → value)."""
+    base = P.resolve(None, preset=preset)
+    return {k: np.asarray(v) for k, v in values.items() if not np.array_equal(np.asarray(v), base[k])}
+
+
+def _value_text(v) -> str:
+    a = np.asarray(v, dtype=float)
+    if a.ndim and np.all(a == a.flat[0]):  # K_eta/A_eta equal on the three axes
+        a = a.flat[0]
+    return f"{float(a):.6g}" if np.ndim(a) == 0 else "(" + ", ".join(f"{x:.6g}" for x in a) + ")"
+
+
+def parameters_text(changed: dict) -> str:
+    """``k_zeta = 5, K_eta = (15, 20, 25)``, or ``''`` when nothing differs from the preset."""
+    return ", ".join(f"{k} = {_value_text(v)}" for k, v in changed.items())
+
+
+def run_label(preset: str, ref: str, changed: dict) -> str:
+    """What was run, in a few words: the preset with every override, and the reference."""
+    over = parameters_text(changed)
+    return f"preset {preset}{' with ' + over if over else ''}, reference {ref}"
+
+
+EVENTS = (("t_filter_escaped", "filter_escaped", "filter (11) escaped"),
+          ("t_barrier_breached", "barrier_breached", "barrier breached (|e_theta| reached k_theta)"),
+          ("t_nonfinite", "nonfinite", "state turned non-finite"))
+"""The events that end a run (its metrics freeze there): time metric, name, text.  At equal times the
+earlier entry counts (an escape detected at the blow-up step itself is the escape)."""
+
+
+def first_event(res) -> tuple[str, str, float] | None:
+    """The run's first event as (name, text, time), from its event times (∞ = never); None if none."""
+    times = [(float(res[key]), i) for i, (key, _, _) in enumerate(EVENTS)]
+    t, i = min(times)
+    return (EVENTS[i][1], EVENTS[i][2], t) if np.isfinite(t) else None
 
 
 SCALAR_KEYS = ("final_position_error", "rms_position_error", "max_abs_pitch", "max_abs_e_theta", "e_theta0",
@@ -76,7 +125,7 @@ SCALAR_KEYS = ("final_position_error", "rms_position_error", "max_abs_pitch", "m
                "t_filter_escaped", "barrier_breached", "t_barrier_breached")
 
 
-def result_json(res, sets, args, ref, plots) -> dict:
+def result_json(res, changed, args, ref, plots) -> dict:
     from ..model.closed_loop import STATE_NAMES
     from ..sim.config import STATUS
 
@@ -87,43 +136,70 @@ def result_json(res, sets, args, ref, plots) -> dict:
         out[k] = jsonable(v)
     out["status"] = STATUS[int(res["status"])]
     out["final_state"] = {n: jsonable(res[f"final_{n}"]) for n in STATE_NAMES}
+    event = first_event(res)
+    out["first_event"] = None if event is None else {"event": event[0], "t": event[2]}
     cfg = res.config
     out["config"] = {"preset": args.preset, "reference": ref, "horizon": cfg.horizon,
                      "dt": "auto" if cfg.auto else cfg.step, "dt_max": cfg.dt_max if cfg.auto else cfg.step,
                      "n_steps": int(res["n_steps"]), "dtype": cfg.dtype,
-                     "params": {k: jsonable(v) for k, v in res.params.items()}}
+                     "params": {k: jsonable(v) for k, v in res.params.items()},
+                     "changed": {k: jsonable(v) for k, v in changed.items()}}
+    if plots:
+        out["config"]["record_every"] = cfg.record_spacing
     out["plots"] = plots
     return out
 
 
-def summary_text(res, ref, preset, plots) -> str:
+def ending_text(res) -> tuple[str, str]:
+    """(how the run ended, the qualifier of every metric): at the horizon, or at its first event
+    (or a stall of dt = "auto"), where the library froze every metric and the final state."""
+    t_end = float(res["t_end"])
+    event = first_event(res)
+    if event is not None:
+        _, what, t = event
+    elif bool(res["stalled"]):
+        what, t = "dt auto stalled (needed a step below dt_max/1000)", t_end
+    else:
+        return f"at the horizon, t = {t_end:.4g} s", ""
+    return (f"{what} at t = {t:.4g} s; every metric below is up to then (final state at t = {t_end:.4g} s)",
+            f" up to t = {t:.4g} s")
+
+
+def summary_text(res, ref, preset, changed, plots) -> str:
     from ..sim.config import STATUS
 
     r = {k: np.asarray(v) for k, v in res.items()}
     f = lambda k, fmt=".4g": format(float(r[k]), fmt)  # noqa: E731
     yes = lambda k: "yes" if bool(r[k]) else "NO"  # noqa: E731
     cfg = res.config
+    ended, upto = ending_text(res)
+    over = parameters_text(changed)
     lines = [
-        f"BLF-DSC closed loop: preset {preset}, reference {ref}, {cfg.horizon:g} s, {cfg.dt_text}, "
+        f"BLF-DSC closed loop: {run_label(preset, ref, changed)}",
+        f"  settings                      reference {ref}, horizon {cfg.horizon:g} s, {cfg.dt_text}, "
         f"{int(r['n_steps'])} RK4 steps (smallest {float(r['min_dt']):.3g} s), {cfg.dtype}",
+        f"  parameters                    {over + ' (the others' if over else 'all'} as preset {preset}"
+        + (")" if over else ""),
         f"  status                        {STATUS[int(r['status'])]}",
+        f"  run ended                     {ended}",
         "numerical certificate",
         f"  numerically resolved          {yes('numerically_resolved')}   (RK4 over-amplification {f('rk4_excess', '.2e')}, "
         f"stiffness dt*rho/2.785 = {f('rk4_stiffness_ratio', '.3f')})",
         f"  finite                        {yes('finite')}" + ("" if bool(r["finite"]) else f"   (first non-finite at t = {f('t_nonfinite')} s)"),
         "tracking",
-        f"  final |e_zeta|                {f('final_position_error')} m",
-        f"  RMS |e_zeta| (last quarter)   {f('rms_position_error')} m",
-        "barrier and singularity",
+        f"  final |e_zeta|                {f('final_position_error')} m   (at t = {f('t_end')} s)",
+        "  RMS |e_zeta| (last quarter)   " + (f"{f('rms_position_error')} m" if np.isfinite(r["rms_position_error"])
+                                                 else "n/a (the run ended before the last quarter of the horizon)"),
+        "barrier and singularity" + upto,
         f"  |e_theta(0)| / k_theta        {f('e_theta0')} / {float(res.params['k_theta']):.4g}",
-        f"  max |e_theta| / k_theta       {f('barrier_ratio')}   (blf held: {yes('blf_held')})",
-        f"  max |theta|                   {f('max_abs_pitch')} rad  (< pi/2: {yes('pitch_held')})",
+        f"  max |e_theta| / k_theta       {f('barrier_ratio')}   (blf held{upto}: {yes('blf_held')})",
+        f"  max |theta|                   {f('max_abs_pitch')} rad  (< pi/2{upto}: {yes('pitch_held')})",
         f"  filter (11) escaped           {'yes at t = ' + f('t_filter_escaped') + ' s' if bool(r['filter_escaped']) else 'no'}",
-        "measured constants (28)-(34)",
+        "measured constants (28)-(34)" + upto,
         f"  c = sup|T_d|                  {f('c')} N;  S_x {f('S_x')}, S_y {f('S_y')}, L_z = inf T_zd {f('L_z')} N",
         f"  rho (32), k_theta* (34)       {f('rho')}, {f('k_theta_star')} rad  (k_theta <= k_theta*: {yes('k_theta_ok')})",
         f"  (16) sup|zdd_d| < g           {yes('cond16')};  (17) k_zeta < g - eps: {yes('cond17')}",
-        "gain conditions (46)-(48)",
+        "gain conditions (46)-(48)" + upto,
         f"  delta_bar, delta_hat          {f('delta_bar')}, {f('delta_hat')}",
         f"  alpha_hat, beta = alpha c     {f('alpha_hat')}, {f('beta')}",
         f"  k_req (delta_bar / delta_hat) {f('k_req')} / {f('k_req_hat')}   margin k_zeta/k_req {f('conditions_margin')} "
@@ -134,5 +210,3 @@ def summary_text(res, ref, preset, plots) -> str:
     if plots:
         lines.append("plots: " + ", ".join(plots))
     return "\n".join(lines)
-
-

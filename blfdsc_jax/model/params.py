@@ -4,29 +4,23 @@ Every quantity a user may sweep is an array leaf of a pytree (``typing.NamedTupl
 structure holds a scalar run or a batch of runs; the batch axis only ever appears through ``vmap``
 at the API edge (:mod:`blfdsc_jax.sim.rollout`).
 
-Canonical names (identical in the Python API, the CLI, study files and result datasets):
+Canonical names (identical in the Python API, the CLI, study files and result datasets), with
+their paper symbol, meaning and unit in :data:`INFO` (``blfdsc list params`` prints it), their
+Section 6 values in :data:`DEFAULTS` and their rules in :data:`RULES`.
 
-================  ==========  =====================================================  ===========
-paper symbol      name        meaning                                                unit
-================  ==========  =====================================================  ===========
-m_q               mass        vehicle mass, (1)                                      kg
-I_xx, I_yy, I_zz  Ixx ...     principal inertias, I = diag(...), (2)                 kg m^2
-k_ζ               k_zeta      position gain, (11)-(12)                               1/s
-α_ζ               alpha_zeta  filter gain of (10)                                    1/s
-γ_ζ               gamma_zeta  filter gain of (11)                                    1/s
-K_η               K_eta       attitude gain (diagonal, 3 values), (26)               N m s
-A_η               A_eta       attitude filter gain (diagonal, 3 values), (24)        1/s
-τ₁, τ₂            tau1, tau2  DSC filter time constants, (18)                        s^2, s
-α_τ               alpha_tau   DSC filter gain, (18); a number or "eq19"              1
-k_θ               k_theta     barrier half-width on the pitch error, (27)            rad
-θ(0), φ(0), ψ(0)  theta0 ...  initial Euler angles                                   rad
-ζ(0)              x0, y0, z0  initial position                                       m
-================  ==========  =====================================================  ===========
+Lanes and axes.  In the API every plain value (scalar, list, NumPy array) is a value per *lane*:
+arrays of all names broadcast together into the batch shape.  ``K_eta`` and ``A_eta`` are
+diagonal matrices (one value per Euler axis φ, θ, ψ): a plain value applies to all three axes,
+and :class:`per_axis` gives the three axes different values (each of them may itself be an array
+of lanes).  A trailing axis of 3 is never read as the three Euler axes, except in resolve's own
+output form (:func:`resolve`).  On the command line (``--set K_eta=15,20,25``) three
+comma-separated numbers mean the three axes.
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from typing import Any, Mapping, NamedTuple
 
 import numpy as np
@@ -81,8 +75,78 @@ VEHICLE_NAMES = Vehicle._fields
 GAIN_NAMES = Gains._fields
 INITIAL_NAMES = Initial._fields
 VECTOR_NAMES = ("K_eta", "A_eta")
-"""Names that hold one value per axis (φ, θ, ψ); a single value applies to all three."""
+"""Diagonal gains, one value per Euler axis (φ, θ, ψ): a plain value applies to all three,
+:class:`per_axis` sets them one by one."""
 CANONICAL_NAMES = VEHICLE_NAMES + GAIN_NAMES + INITIAL_NAMES
+
+INFO: dict[str, tuple[str, str, str]] = {
+    "mass": ("m_q", "vehicle mass, (1)", "kg"),
+    "Ixx": ("I_xx", "principal inertia about body x, I = diag(...), (2)", "kg m^2"),
+    "Iyy": ("I_yy", "principal inertia about body y, (2)", "kg m^2"),
+    "Izz": ("I_zz", "principal inertia about body z, (2)", "kg m^2"),
+    "k_zeta": ("k_ζ", "position gain, (11)-(12)", "1/s"),
+    "alpha_zeta": ("α_ζ", "gain of tanh(e_ζ) in r_ζ, (10)", "1/s"),
+    "gamma_zeta": ("γ_ζ", "damping of the auxiliary filter, (11)", "1/s"),
+    "K_eta": ("K_η", "attitude gain, diagonal, (26)", "N m s"),
+    "A_eta": ("A_η", "attitude error gain in r_η, diagonal, (24)", "1/s"),
+    "tau1": ("τ₁", "DSC filter constant of η̈_c, (18)", "s^2"),
+    "tau2": ("τ₂", "DSC filter constant of η̇_c, (18)", "s"),
+    "alpha_tau": ("α_τ", 'DSC filter gain, (18); a number or "eq19": (τ₂ − 1)/τ₁ from (19)', "1"),
+    "k_theta": ("k_θ", "barrier half-width on the pitch error e_θ, (27)", "rad"),
+    "x0": ("x(0)", "initial position ζ(0), x", "m"),
+    "y0": ("y(0)", "initial position ζ(0), y", "m"),
+    "z0": ("z(0)", "initial position ζ(0), z (up)", "m"),
+    "phi0": ("φ(0)", "initial roll", "rad"),
+    "theta0": ("θ(0)", "initial pitch", "rad"),
+    "psi0": ("ψ(0)", "initial yaw", "rad"),
+}
+"""Canonical name → (paper symbol, meaning with its equation, unit)."""
+
+
+@dataclass(frozen=True, eq=False)
+class per_axis:
+    """One value per Euler axis (φ, θ, ψ) of a diagonal gain, ``K_eta`` (26) or ``A_eta`` (24).
+
+    ``bj.rollout({"A_eta": bj.per_axis(10.0, 50.0, 200.0)})`` is one lane with A_η =
+    diag(10, 50, 200); ``{"A_eta": np.array([10.0, 50.0, 200.0])}`` is three lanes, each with one
+    value on all three axes.  Each component may be an array of lanes (they broadcast together).
+    NumPy reads a ``per_axis`` as its values stacked on a trailing axis of 3 (``np.asarray``).
+    """
+
+    phi: Any
+    theta: Any
+    psi: Any
+
+    def stacked(self, name: str = "per_axis") -> np.ndarray:
+        """The three components broadcast together and stacked: shape lanes + (3,)."""
+        parts = [_as_number(f"{name} ({axis})", v) for axis, v in zip(("phi", "theta", "psi"), self.components)]
+        try:
+            return np.stack(np.broadcast_arrays(*parts), axis=-1)
+        except ValueError:
+            raise ParameterError(f"{name}: the per_axis components do not broadcast together, shapes "
+                                 + ", ".join(str(np.shape(p)) for p in parts)) from None
+
+    @property
+    def components(self) -> tuple:
+        return (self.phi, self.theta, self.psi)
+
+    def __array__(self, dtype=None, copy=None):
+        a = self.stacked()
+        return a if dtype is None else a.astype(dtype)
+
+    def __repr__(self):
+        def show(v):
+            a = np.asarray(v)
+            return repr(float(a)) if a.ndim == 0 and a.dtype.kind in "iuf" else repr(v)
+        return "per_axis(" + ", ".join(show(v) for v in self.components) + ")"
+
+    @classmethod
+    def of(cls, values) -> "per_axis":
+        """From an array whose trailing axis holds (φ, θ, ψ), shape lanes + (3,)."""
+        a = np.asarray(values)
+        if a.ndim == 0 or a.shape[-1] != 3:
+            raise ParameterError(f"per_axis.of needs a trailing axis of 3, got shape {a.shape}")
+        return cls(a[..., 0], a[..., 1], a[..., 2])
 
 DEFAULTS: dict[str, Any] = {
     # Section 6 vehicle
@@ -156,36 +220,72 @@ def _as_number(name: str, value: Any) -> np.ndarray:
     return arr
 
 
+def is_resolved(values: Mapping[str, Any] | None) -> bool:
+    """Whether ``values`` is in :func:`resolve`'s own output form: every canonical name, each a
+    NumPy array, ``K_eta`` and ``A_eta`` with their trailing axis of 3 (the Euler axes).
+
+    Only resolve's output (and :func:`broadcast`'s, and slices of them) has this form; the library
+    re-checks resolved lanes with it (:func:`blfdsc_jax.sim.rollout.initial_pitch_error`).
+    """
+    if values is None or set(values) != set(CANONICAL_NAMES):
+        return False
+    if not all(isinstance(v, np.ndarray) for v in values.values()):
+        return False
+    return all(values[n].ndim >= 1 and values[n].shape[-1] == 3 for n in VECTOR_NAMES)
+
+
+def _axes_value(name: str, value: Any, resolved: bool) -> np.ndarray:
+    """A diagonal gain (``K_eta``, ``A_eta``) as lanes + (3,): a :class:`per_axis` stacked; a plain
+    value (scalar or array of lanes) repeated on the three axes; resolve's own output as it is."""
+    if isinstance(value, per_axis):
+        return value.stacked(name)
+    arr = _as_number(name, value)
+    return arr if resolved else np.repeat(arr[..., None], 3, axis=-1)
+
+
 def resolve(values: Mapping[str, Any] | None = None, *, preset: str | None = None) -> dict[str, np.ndarray]:
     """Complete a mapping of canonical names into float arrays, resolving ``alpha_tau="eq19"``.
 
-    Unknown names and non-numeric values raise :class:`ParameterError`.  Vector names
-    (``K_eta``, ``A_eta``) get a trailing axis of 3 (one value is repeated on the three axes).
-    Nothing is broadcast across names here; :func:`broadcast` does that.
+    Unknown names and non-numeric values raise :class:`ParameterError`.  Every plain value is a
+    value per lane; ``K_eta`` and ``A_eta`` come out with a trailing axis of 3, the Euler axes
+    (φ, θ, ψ): a :class:`per_axis` gives one value per axis, a plain value (a scalar or an array of
+    lanes, whatever its last dimension) is repeated on the three axes.  Nothing is broadcast
+    across names here; :func:`broadcast` does that.
+
+    Resolving is idempotent: a mapping already in the output form (:func:`is_resolved`) comes
+    back unchanged, whatever the preset.
     """
     base = dict(DEFAULTS)
     if preset is not None:
         if preset not in PRESETS:
             raise ParameterError(f"preset must be one of {sorted(PRESETS)}, got {preset!r}")
         base = dict(PRESETS[preset])
+    resolved = is_resolved(values)
     values = dict(values or {})
     for name in values:
         if name not in base:
             raise ParameterError(f"unknown parameter {name!r}; known: {', '.join(CANONICAL_NAMES)}")
+        if isinstance(values[name], per_axis) and name not in VECTOR_NAMES:
+            raise ParameterError(f"{name} takes one value per lane; per_axis is for {' and '.join(VECTOR_NAMES)}")
     base.update(values)
     eq19 = isinstance(base["alpha_tau"], str) and base["alpha_tau"].strip().lower() == EQ19
     out: dict[str, np.ndarray] = {}
     for name in CANONICAL_NAMES:
         if name == "alpha_tau" and eq19:
             continue
-        arr = _as_number(name, base[name])
         if name in VECTOR_NAMES:
-            if arr.ndim == 0 or arr.shape[-1] != 3:
-                arr = np.repeat(arr[..., None], 3, axis=-1)
-        out[name] = arr
+            out[name] = _axes_value(name, base[name], resolved)
+        else:
+            out[name] = _as_number(name, base[name])
     if eq19:
         out["alpha_tau"] = np.asarray(alpha_tau_from_eq19(out["tau1"], out["tau2"]))
     return out
+
+
+def as_input(values: Mapping[str, Any]) -> dict[str, Any]:
+    """Resolved canonical values back in the form :func:`resolve` reads anywhere: ``K_eta`` and
+    ``A_eta`` as :class:`per_axis` (so editing one entry cannot change how the others are read)."""
+    return {k: per_axis.of(v) if k in VECTOR_NAMES else np.asarray(v) for k, v in values.items()}
 
 
 def batch_shape(values: Mapping[str, np.ndarray]) -> tuple[int, ...]:
@@ -220,13 +320,11 @@ def to_params(values: Mapping[str, Any], dtype=np.float64) -> Params:
     )
 
 
-def from_params(p: Params) -> dict[str, np.ndarray]:
-    """Inverse of :func:`to_params`: canonical name → NumPy array."""
-    out = {}
-    for group in p:
-        for name, value in zip(group._fields, group):
-            out[name] = np.asarray(value)
-    return out
+def from_params(p: Params) -> dict[str, Any]:
+    """Inverse of :func:`to_params`: canonical name → NumPy array, ``K_eta``/``A_eta`` as
+    :class:`per_axis` (always, also when the three axes agree), so that
+    ``resolve(from_params(p))`` gives back exactly p's values and lanes."""
+    return as_input({name: np.asarray(value) for group in p for name, value in zip(group._fields, group)})
 
 
 def make_params(preset: str | None = "paper", dtype=np.float64, **overrides) -> Params:
@@ -245,7 +343,10 @@ def make_params(preset: str | None = "paper", dtype=np.float64, **overrides) -> 
 RULES = {
     **{n: "must be > 0" for n in POSITIVE},
     "theta0": "must satisfy |theta0| < pi/2 (Euler singularity)",
+    **{n: "must be finite" for n in INITIAL_NAMES if n != "theta0"},
 }
+"""Canonical name → the rule its value must satisfy (checked per lane by :func:`invalid_reasons`;
+k_θ also has to exceed |e_θ(0)|, :data:`blfdsc_jax.sim.rollout.BARRIER_RULE`)."""
 
 
 def invalid_reasons(values: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
@@ -267,9 +368,8 @@ def invalid_reasons(values: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
     th = np.asarray(values["theta0"])
     out[f"theta0 {RULES['theta0']}"] = ~(np.abs(th) < math.pi / 2)
     for name in INITIAL_NAMES:
-        v = np.asarray(values[name])
         if name != "theta0":
-            out[f"{name} must be finite"] = ~np.isfinite(v)
+            out[f"{name} {RULES[name]}"] = ~np.isfinite(np.asarray(values[name]))
     return out
 
 

@@ -32,7 +32,8 @@ from .schemes import compiled
 class Result(dict):
     """Per-lane metrics (name → NumPy array of the batch shape, vectors with a trailing 3).
 
-    Attributes: ``config`` (:class:`SimConfig`), ``params`` (canonical name → array),
+    Attributes: ``config`` (:class:`SimConfig`), ``params`` (canonical name → array, ``K_eta`` and
+    ``A_eta`` as :class:`blfdsc_jax.per_axis`, so the mapping can be edited and passed back),
     ``batch_shape``, ``t`` and ``trajectory`` (a :class:`State` of arrays batch + (n, 3)) when
     recorded, ``wall_s``.
     """
@@ -164,8 +165,8 @@ def rollout(params: Mapping[str, Any] | P.Params | None = None, *, preset: str |
     """Run a batch of closed-loop rollouts and return their per-lane metrics.
 
     ``params`` maps canonical names (see :mod:`blfdsc_jax.model.params`) to scalars or arrays; all
-    arrays broadcast together into the batch shape (``K_eta``/``A_eta`` take a trailing axis of 3
-    or one value).  Names left out take the ``preset``'s values.  No validation error is raised
+    arrays broadcast together into the batch shape (an array is always lanes; ``K_eta``/``A_eta``
+    take one value per Euler axis only as :class:`blfdsc_jax.per_axis`).  Names left out take the ``preset``'s values.  No validation error is raised
     for an individual lane: an invalid lane comes back with ``status = "invalid_config"``, its
     rule in ``invalid_reason``, and metrics that carry no information (NaN, False, 0:
     :func:`mask_invalid`); a NaN in one lane never touches another.
@@ -192,7 +193,7 @@ def rollout(params: Mapping[str, Any] | P.Params | None = None, *, preset: str |
     out, traj = run_flat(flat, cfg, devices=devices, progress=progress, segment_s=0.5 if progress else 2.0)
     wall = time.perf_counter() - t0
     res = Result({k: np.reshape(a, shape + a.shape[1:]) for k, a in out.items()})
-    res.config, res.params, res.batch_shape, res.wall_s = cfg, dict(values), shape, wall
+    res.config, res.params, res.batch_shape, res.wall_s = cfg, P.as_input(values), shape, wall
     if traj is not None:
         t, x = traj
         res.t = np.reshape(t, shape + t.shape[1:])
@@ -232,6 +233,11 @@ def initial_pitch_error(params: Mapping[str, Any] | None = None, *, preset: str 
                         reference="involute") -> np.ndarray:
     """|e_θ(0)| = |θ_d(0) − θ(0)| (η_c(0) = η_d(0)) for each lane; must be < k_θ."""
     values, shape = lanes_from(params, preset)
+    return pitch_error_of(values, shape, reference)
+
+
+def pitch_error_of(values: Mapping[str, np.ndarray], shape: tuple, reference="involute") -> np.ndarray:
+    """:func:`initial_pitch_error` of values already resolved and broadcast to ``shape``."""
     ref = get_reference(reference)
     p = P.to_params(values)
 
@@ -254,7 +260,7 @@ def validate_single(values: Mapping[str, np.ndarray], reference="involute") -> N
         if name in values:
             got = np.asarray(values[name]).tolist()
         raise P.ParameterError(problem + (f", got {got}" if got is not None else ""))
-    e0 = float(np.max(initial_pitch_error(values, preset=None, reference=reference)))
+    e0 = float(np.max(pitch_error_of(values, P.batch_shape(values), reference)))
     kt = float(np.min(values["k_theta"]))
     if not e0 < kt:
         raise P.ParameterError(
@@ -276,7 +282,7 @@ def invalid_reasons(flat: Mapping[str, np.ndarray], reference="involute") -> np.
     e0 = np.full(n, np.nan)
     if ok.any():
         sub = {k: np.asarray(v)[ok] for k, v in flat.items()}
-        e0[ok] = initial_pitch_error(sub, preset=None, reference=reference)
+        e0[ok] = pitch_error_of(sub, (int(ok.sum()),), reference)
     reasons[ok & ~(e0 < np.asarray(flat["k_theta"]))] = BARRIER_RULE
     return reasons.astype(str)
 
@@ -312,7 +318,7 @@ def trajectory_signals(res: Result) -> dict[str, np.ndarray]:
     if res.trajectory is None:
         raise ValueError("trajectory_signals needs rollout(..., record=True)")
     cfg = res.config
-    p = P.to_params(res.params, dtype=jnp.dtype(cfg.dtype))
+    p = P.to_params(P.broadcast(P.resolve(res.params)), dtype=jnp.dtype(cfg.dtype))
     ref = cfg.reference
     t = jnp.asarray(res.t, cfg.dtype)
     x = State(*(jnp.asarray(a, cfg.dtype) for a in res.trajectory))

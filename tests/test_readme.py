@@ -1,0 +1,166 @@
+"""Every snippet of the READMEs (README.md, studies/README.md) and every example study file runs.
+
+The blocks are found by their fence language, not by their text, so the READMEs may be rewritten
+freely:
+
+* ```python blocks: each runs in a fresh interpreter (cwd a temporary directory, this checkout
+  first on ``sys.path``) and must exit 0.  A slow snippet should use a short horizon itself.
+* ```toml blocks: each is written to a file and run as
+  ``blfdsc sweep FILE --horizon 0.05 --out TMP --quiet`` (the CLI's ``main``); must exit 0.
+* ``blfdsc ...`` command lines, in ```bash blocks and in inline code spans (e.g. `srun ... blfdsc
+  sweep ...`): every one is parsed by the CLI's own parser (``cli.build_parser``), so its command
+  and options exist.  A usage synopsis (a line with ``[optional]`` parts) is not parsed whole:
+  each ``--option`` it names must be an option of its command.  Run for real, in a temporary
+  directory, are the cheap commands: ``blfdsc simulate ...`` with ``--horizon 0.01`` appended (the
+  last ``--horizon`` wins) and ``blfdsc list ...``.  ``sweep`` lines are only parsed (running a study
+  is the toml blocks' and the example files' job), and so are ``plot`` lines (they need results)
+  and ``--version``/``--help``.
+* the example study files ``studies/*.toml``: each runs as ``blfdsc sweep FILE --horizon 0.01
+  --out TMP --quiet``; studies/default.toml is also what README's first command runs.
+
+Other shell lines (pip, pytest, python benchmarks/...) are not checked.
+"""
+
+import argparse
+import glob
+import os
+import re
+import shlex
+import subprocess
+import sys
+
+import pytest
+
+from blfdsc_jax.cli import build_parser, main
+from blfdsc_jax.cli.common import UsageError
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+READMES = [p for p in (os.path.join(REPO, "README.md"), os.path.join(REPO, "studies", "README.md"))
+           if os.path.exists(p)]
+FENCE = re.compile(r"^```([\w+-]*)[^\n]*\n(.*?)^```", re.M | re.S)
+INLINE = re.compile(r"(?<!`)`([^`\n]+)`(?!`)")
+
+
+def _blocks(lang):
+    """(id, text) of every fenced block of the language, id = file:line."""
+    out = []
+    for path in READMES:
+        text = open(path, encoding="utf-8").read()
+        for m in FENCE.finditer(text):
+            if m.group(1).lower() == lang:
+                line = text.count("\n", 0, m.start()) + 1
+                out.append((f"{os.path.relpath(path, REPO)}:{line}", m.group(2)))
+    return out
+
+
+def _command_lines(block):
+    """Logical lines of a shell block: a trailing backslash or an indented next line continues one."""
+    lines = []
+    for raw in block.splitlines():
+        if not raw.strip() or raw.lstrip().startswith("#"):
+            continue
+        if lines and (lines[-1].endswith("\\") or raw[:1].isspace()):
+            lines[-1] = lines[-1].rstrip("\\").rstrip() + " " + raw.strip()
+        else:
+            lines.append(raw.strip())
+    return lines
+
+
+def _blfdsc_argvs(line):
+    """The argument texts of every ``blfdsc`` invocation in a shell line (``a && b; c | d``); a bare
+    ``blfdsc`` is a mention of the program, not a command line."""
+    out = []
+    for part in re.split(r"&&|\|\||;|\|(?=\s)", line):
+        words = part.split()
+        for i, w in enumerate(words):
+            if os.path.basename(w) == "blfdsc":
+                if words[i + 1:]:
+                    out.append(" ".join(words[i + 1:]))
+                break
+    return out
+
+
+def _commands():
+    """(id, argument text) of every blfdsc command line in bash blocks and inline code."""
+    out = []
+    for where, block in _blocks("bash"):
+        for line in _command_lines(block):
+            out += [(where, args) for args in _blfdsc_argvs(line)]
+    for path in READMES:
+        text = FENCE.sub(lambda m: "\n" * m.group(0).count("\n"), open(path, encoding="utf-8").read())
+        for m in INLINE.finditer(text):
+            where = f"{os.path.relpath(path, REPO)}:{text.count(chr(10), 0, m.start()) + 1}"
+            out += [(where, args) for args in _blfdsc_argvs(m.group(1))]
+    return out
+
+
+COMMANDS = _commands()
+PARSER = build_parser()
+SUBCOMMANDS = next(a for a in PARSER._actions if isinstance(a, argparse._SubParsersAction)).choices
+
+
+def _synopsis_options(args):
+    """The command and the --options a usage synopsis names (``[--dt DT|auto]``, ``--reduce a|b``)."""
+    words = args.replace("[", " ").replace("]", " ").split()
+    return words[0], sorted({w.split("=")[0] for w in words if w.startswith("--")})
+
+
+def _parse(args):
+    try:
+        return PARSER.parse_args(shlex.split(args))
+    except UsageError as e:
+        pytest.fail(f"blfdsc {args}: {e}")
+
+
+def test_the_readmes_have_something_to_check():
+    assert _blocks("python") and _blocks("bash") and COMMANDS
+    assert any(args.startswith("simulate") for _, args in COMMANDS)
+
+
+@pytest.mark.parametrize("where,args", COMMANDS, ids=[f"{w} blfdsc {a}"[:90] for w, a in COMMANDS])
+def test_command_line_parses(where, args, tmp_path, monkeypatch, capsys):
+    if "[" in args:  # a usage synopsis
+        command, options = _synopsis_options(args)
+        assert command in SUBCOMMANDS, f"{where}: unknown command {command!r}"
+        known = set(SUBCOMMANDS[command]._option_string_actions)
+        assert [o for o in options if o not in known] == [], f"{where}: blfdsc {args}"
+        return
+    if args.split()[:1] in (["--version"], ["--help"], ["-h"]) or "--help" in args.split():
+        return  # argparse exits on these; --version is tested in test_cli_list.py
+    parsed = _parse(args)
+    if parsed.command in ("simulate", "list"):
+        monkeypatch.chdir(tmp_path)
+        extra = ["--horizon", "0.01"] if parsed.command == "simulate" else []
+        code = main(shlex.split(args) + extra)
+        err = capsys.readouterr().err
+        assert code == 0, f"{where}: blfdsc {args}: {err}"
+
+
+@pytest.mark.parametrize("where,code", _blocks("python"), ids=[w for w, _ in _blocks("python")])
+def test_python_snippet_runs(where, code, tmp_path):
+    env = dict(os.environ, PYTHONPATH=REPO + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    proc = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, env=env, capture_output=True, text=True,
+                          timeout=600)
+    assert proc.returncode == 0, f"{where}:\n{proc.stderr[-3000:]}"
+
+
+def _sweep(study, horizon, out, capsys):
+    code = main(["sweep", study, "--horizon", horizon, "--out", out, "--quiet"])
+    return code, capsys.readouterr().err
+
+
+@pytest.mark.parametrize("where,text", _blocks("toml"), ids=[w for w, _ in _blocks("toml")])
+def test_toml_study_snippet_runs(where, text, tmp_path, capsys):
+    study = tmp_path / "snippet.toml"
+    study.write_text(text)
+    code, err = _sweep(str(study), "0.05", str(tmp_path / "out"), capsys)
+    assert code == 0, f"{where}: {err}"
+
+
+EXAMPLES = sorted(glob.glob(os.path.join(REPO, "studies", "*.toml")))
+
+
+@pytest.mark.parametrize("path", EXAMPLES, ids=[os.path.basename(p) for p in EXAMPLES])
+def test_example_study_file_runs(path, tmp_path, capsys):
+    code, err = _sweep(path, "0.01", str(tmp_path / "out"), capsys)
+    assert code == 0, f"{os.path.relpath(path, REPO)}: {err}"
