@@ -19,6 +19,11 @@ CASES = {
     "paper": (dict(ref.PAPER), "involute", 10.0),
     "diagonal_gains": (dict(ref.PAPER, theta0=0.0, K_eta=[15.0, 20.0, 25.0], A_eta=[40.0, 50.0, 60.0]), "involute", 3.0),
     "helix_yaw": (dict(ref.PAPER, theta0=0.3, gamma_zeta=20.0), "helix", 3.0),
+    # the plant is not the controller's model (MODEL.md, "Beyond the paper"): 20 % heavier, other
+    # inertias, a lateral force and a roll torque
+    "mismatch_disturbed": (dict(ref.PAPER, theta0=0.6, plant_mass=0.5616, plant_Ixx=5.5e-3, plant_Iyy=4.2e-3,
+                                plant_Izz=9.5e-3, force_y=0.8, force_z=-0.3, torque_x=2e-3, torque_z=-1e-3),
+                           "involute", 3.0),
 }
 
 
@@ -35,15 +40,19 @@ def _reference_final(case):
                                  rtol=1e-10, atol=1e-10)
 
 
-@pytest.mark.parametrize("dt", [2.5e-5, "auto"])
+SCHEMES = {"rk4": dict(dt=2.5e-5), "rk4_auto": dict(dt="auto"), "stiff": dict(scheme="stiff")}
+
+
+@pytest.mark.parametrize("scheme", list(SCHEMES))
 @pytest.mark.parametrize("case", list(CASES))
-def test_final_state_matches_independent_reference(case, dt):
-    """Both the fixed step and dt = "auto" (steps up to 2.5e-4 s; its RK4 error on the paper case is
-    ~1e-10 m against the fixed step's, measured) are held to the same 1e-6."""
+def test_final_state_matches_independent_reference(case, scheme):
+    """RK4 at a fixed step, dt = "auto" (steps up to 2.5e-4 s; its RK4 error on the paper case is
+    ~1e-10 m against the fixed step's, measured) and the stiff scheme at its default tolerances
+    (~3e-10 m on the paper case, measured) are held to the same 1e-6."""
     params, reference, horizon = CASES[case]
     r = _reference_final(case)
     assert r["success"] and r["status"] == "ok"
-    j = bj.rollout(_api(params), preset="paper", reference=reference, horizon=horizon, dt=dt)
+    j = bj.rollout(_api(params), preset="paper", reference=reference, horizon=horizon, **SCHEMES[scheme])
     assert bool(j["numerically_resolved"])
     np.testing.assert_allclose(j["final_zeta"], r["zeta"][-1], rtol=0, atol=1e-6)
     np.testing.assert_allclose(j["final_zeta_dot"], r["zeta_dot"][-1], rtol=0, atol=1e-5)

@@ -112,8 +112,8 @@ def _terms(t, x: State, p, ref) -> Terms:
 def derivative(x: State, tm: Terms, p) -> State:
     """ẋ from the state and the hierarchy's signals (in x's form)."""
     xv = as_vec3(x)
-    zeta_ddot = vehicle.translational_accel(p.vehicle, tm.trig, tm.thrust)
-    eta_ddot = vehicle.rotational_accel(p.vehicle, tm.trig, xv.eta_dot, tm.u)
+    zeta_ddot = vehicle.translational_accel(p.plant, tm.trig, tm.thrust)  # the plant, not the model
+    eta_ddot = vehicle.rotational_accel(p.plant, tm.trig, xv.eta_dot, tm.u)
     dx = State(xv.zeta_dot, zeta_ddot, vec(tm.e_f_dot), xv.eta_dot, eta_ddot, xv.eta_c_dot, vec(tm.eta_c_ddot))
     return dx if _is_vec3(x) else as_arrays(dx)
 
@@ -142,7 +142,7 @@ def desired_attitude_rates(t, x: State, p, ref):
         r = position.filtered_error(e, e_dot, e_f, g.alpha_zeta)
         ef_dot = position.aux_filter_rate(e, e_f, r, g.k_zeta, g.gamma_zeta)
         T_d = position.desired_thrust(p.vehicle.mass, zd_ddot, e, e_f, g.k_zeta)
-        zeta_ddot = vehicle.translational_accel(p.vehicle, vehicle.trig(eta), position.norm(T_d))
+        zeta_ddot = vehicle.translational_accel(p.plant, vehicle.trig(eta), position.norm(T_d))
         return zeta_dot, zeta_ddot, ef_dot
 
     def rate(s, zeta, zeta_dot, e_f, eta):

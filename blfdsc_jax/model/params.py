@@ -63,21 +63,46 @@ class Initial(NamedTuple):
     psi0: Any  # () rad
 
 
+class Plant(NamedTuple):
+    """The plant the controller flies, where it differs from the controller's model (robustness).
+
+    The controller (10)-(27) always uses the nominal :class:`Vehicle`; the equations of motion use
+    these: m_p ζ̈ = b3(η) T − m_p g e_z + F and I_p ω̇ + ω × I_p ω = τ + τ_d, with a constant force
+    F (inertial frame) and torque τ_d (body frame).  The plant values default to the nominal ones.
+    """
+
+    plant_mass: Any  # () kg
+    plant_Ixx: Any  # () kg m^2
+    plant_Iyy: Any  # () kg m^2
+    plant_Izz: Any  # () kg m^2
+    force_x: Any  # () N, inertial frame
+    force_y: Any  # () N
+    force_z: Any  # () N
+    torque_x: Any  # () N m, body frame
+    torque_y: Any  # () N m
+    torque_z: Any  # () N m
+
+
 class Params(NamedTuple):
     """All array-valued inputs of one run (or a batch of runs, leaves sharing leading axes)."""
 
     vehicle: Vehicle
     gains: Gains
     init: Initial
+    plant: Plant
 
 
 VEHICLE_NAMES = Vehicle._fields
 GAIN_NAMES = Gains._fields
 INITIAL_NAMES = Initial._fields
+PLANT_NAMES = Plant._fields
+NOMINAL_OF = {"plant_mass": "mass", "plant_Ixx": "Ixx", "plant_Iyy": "Iyy", "plant_Izz": "Izz"}
+"""A plant value left unset (None) takes the controller's nominal value of this name."""
+DISTURBANCE_NAMES = ("force_x", "force_y", "force_z", "torque_x", "torque_y", "torque_z")
 VECTOR_NAMES = ("K_eta", "A_eta")
 """Diagonal gains, one value per Euler axis (φ, θ, ψ): a plain value applies to all three,
 :class:`per_axis` sets them one by one."""
-CANONICAL_NAMES = VEHICLE_NAMES + GAIN_NAMES + INITIAL_NAMES
+CANONICAL_NAMES = VEHICLE_NAMES + GAIN_NAMES + INITIAL_NAMES + PLANT_NAMES
 
 INFO: dict[str, tuple[str, str, str]] = {
     "mass": ("m_q", "vehicle mass, (1)", "kg"),
@@ -99,6 +124,16 @@ INFO: dict[str, tuple[str, str, str]] = {
     "phi0": ("φ(0)", "initial roll", "rad"),
     "theta0": ("θ(0)", "initial pitch", "rad"),
     "psi0": ("ψ(0)", "initial yaw", "rad"),
+    "plant_mass": ("m_p", "the plant's mass (default: mass; the controller keeps using mass)", "kg"),
+    "plant_Ixx": ("I_p,xx", "the plant's inertia about body x (default: Ixx)", "kg m^2"),
+    "plant_Iyy": ("I_p,yy", "the plant's inertia about body y (default: Iyy)", "kg m^2"),
+    "plant_Izz": ("I_p,zz", "the plant's inertia about body z (default: Izz)", "kg m^2"),
+    "force_x": ("F_x", "constant disturbance force, inertial x, added to (1)", "N"),
+    "force_y": ("F_y", "constant disturbance force, inertial y", "N"),
+    "force_z": ("F_z", "constant disturbance force, inertial z (up)", "N"),
+    "torque_x": ("τ_d,x", "constant disturbance torque, body x, added to τ in (2)", "N m"),
+    "torque_y": ("τ_d,y", "constant disturbance torque, body y", "N m"),
+    "torque_z": ("τ_d,z", "constant disturbance torque, body z", "N m"),
 }
 """Canonical name → (paper symbol, meaning with its equation, unit)."""
 
@@ -174,8 +209,15 @@ DEFAULTS: dict[str, Any] = {
     "phi0": 0.0,
     "theta0": 0.0,
     "psi0": 0.0,
+    # The plant is the controller's model unless told otherwise (NOMINAL_OF); no disturbances
+    "plant_mass": None,
+    "plant_Ixx": None,
+    "plant_Iyy": None,
+    "plant_Izz": None,
+    **{n: 0.0 for n in DISTURBANCE_NAMES},
 }
-"""Defaults for every canonical name: the paper's Section 6 values, initial pose zero."""
+"""Defaults for every canonical name: the paper's Section 6 values, initial pose zero, the plant
+equal to the controller's model (None: the nominal value of :data:`NOMINAL_OF`), no disturbance."""
 
 PRESETS: dict[str, dict[str, Any]] = {
     "paper": {**DEFAULTS, "theta0": 1.2},
@@ -184,7 +226,7 @@ PRESETS: dict[str, dict[str, Any]] = {
 """``paper``: Section 6 exactly (θ(0) = 1.2); ``level``: same gains, starting level (θ(0) = 0)."""
 
 POSITIVE = ("mass", "Ixx", "Iyy", "Izz", "k_zeta", "alpha_zeta", "gamma_zeta", "K_eta", "A_eta",
-            "tau1", "tau2", "alpha_tau", "k_theta")
+            "tau1", "tau2", "alpha_tau", "k_theta", "plant_mass", "plant_Ixx", "plant_Iyy", "plant_Izz")
 """Names that must be strictly positive."""
 
 EQ19 = "eq19"
@@ -270,6 +312,9 @@ def resolve(values: Mapping[str, Any] | None = None, *, preset: str | None = Non
     base.update(values)
     eq19 = isinstance(base["alpha_tau"], str) and base["alpha_tau"].strip().lower() == EQ19
     out: dict[str, np.ndarray] = {}
+    for name, nominal in NOMINAL_OF.items():
+        if base[name] is None:
+            base[name] = base[nominal]
     for name in CANONICAL_NAMES:
         if name == "alpha_tau" and eq19:
             continue
@@ -317,6 +362,7 @@ def to_params(values: Mapping[str, Any], dtype=np.float64) -> Params:
         vehicle=Vehicle(*(leaf(n) for n in VEHICLE_NAMES)),
         gains=Gains(*(leaf(n) for n in GAIN_NAMES)),
         init=Initial(*(leaf(n) for n in INITIAL_NAMES)),
+        plant=Plant(*(leaf(n) for n in PLANT_NAMES)),
     )
 
 
@@ -344,6 +390,7 @@ RULES = {
     **{n: "must be > 0" for n in POSITIVE},
     "theta0": "must satisfy |theta0| < pi/2 (Euler singularity)",
     **{n: "must be finite" for n in INITIAL_NAMES if n != "theta0"},
+    **{n: "must be finite" for n in DISTURBANCE_NAMES},
 }
 """Canonical name → the rule its value must satisfy (checked per lane by :func:`invalid_reasons`;
 k_θ also has to exceed |e_θ(0)|, :data:`blfdsc_jax.sim.rollout.BARRIER_RULE`)."""
@@ -367,7 +414,7 @@ def invalid_reasons(values: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
             out[f"{name} {RULES[name]}"] = bad
     th = np.asarray(values["theta0"])
     out[f"theta0 {RULES['theta0']}"] = ~(np.abs(th) < math.pi / 2)
-    for name in INITIAL_NAMES:
+    for name in INITIAL_NAMES + DISTURBANCE_NAMES:
         if name != "theta0":
             out[f"{name} {RULES[name]}"] = ~np.isfinite(np.asarray(values[name]))
     return out

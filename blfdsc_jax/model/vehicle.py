@@ -19,7 +19,7 @@ from typing import Any, NamedTuple
 import jax.numpy as jnp
 
 from .params import G
-from .vec3 import Vec3, sincos, stack
+from .vec3 import Vec3, sincos, stack, vec
 
 _v = Vec3
 
@@ -108,16 +108,34 @@ def V_mv(tr: Trig, eta_dot, I, v):
     return JT_mv(tr, I * Jdot_mv(tr, eta_dot, v) - cross(I * omega, J_mv(tr, v)))
 
 
-def translational_accel(vehicle, tr: Trig, thrust):
-    """(1): ζ̈ = b3(η) T / m − (0, 0, g)."""
-    b, s = b3(tr), thrust / vehicle.mass
-    return _v(b.x * s, b.y * s, b.z * s - G)
+def translational_accel(plant, tr: Trig, thrust):
+    """(1) for the plant: m_p ζ̈ = b3(η) T − m_p g e_z + F, i.e. ζ̈ = (b3 T + F)/m_p − g e_z.
+
+    ``plant`` is a :class:`~blfdsc_jax.model.params.Plant`, or a ``Vehicle`` (the nominal model,
+    no disturbance)."""
+    m, F = _plant_mass_force(plant)
+    b, s = b3(tr), thrust / m
+    return _v(b.x * s + F[0] / m, b.y * s + F[1] / m, b.z * s + F[2] / m - G)
 
 
-def rotational_accel(vehicle, tr: Trig, eta_dot, gen_torque):
-    """(2): M_η η̈ + V_η η̇ = Jᵀ τ, solved for η̈ given the generalised torque u = Jᵀ τ."""
-    I = inertia(vehicle)
-    return Minv_mv(tr, I, gen_torque - V_mv(tr, eta_dot, I, eta_dot))
+def rotational_accel(plant, tr: Trig, eta_dot, gen_torque):
+    """(2) for the plant: M_η(I_p) η̈ + V_η(I_p) η̇ = Jᵀ (τ + τ_d), solved for η̈ given the
+    controller's generalised torque u = Jᵀ τ (the same motion as I_p ω̇ + ω × I_p ω = τ + τ_d)."""
+    I, tau_d = _plant_inertia_torque(plant)
+    u = vec(gen_torque) + JT_mv(tr, tau_d) if tau_d is not None else gen_torque
+    return Minv_mv(tr, I, u - V_mv(tr, eta_dot, I, eta_dot))
+
+
+def _plant_mass_force(plant):
+    if hasattr(plant, "plant_mass"):
+        return plant.plant_mass, (plant.force_x, plant.force_y, plant.force_z)
+    return plant.mass, (0.0, 0.0, 0.0)
+
+
+def _plant_inertia_torque(plant):
+    if hasattr(plant, "plant_mass"):
+        return _v(plant.plant_Ixx, plant.plant_Iyy, plant.plant_Izz), (plant.torque_x, plant.torque_y, plant.torque_z)
+    return inertia(plant), None
 
 
 def matrix(mv, *args):
