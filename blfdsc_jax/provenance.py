@@ -31,3 +31,22 @@ def source_hash(length: int = 16) -> str:
                 with open(path, "rb") as fh:
                     h.update(os.path.relpath(path, PACKAGE_DIR).encode() + b"\0" + fh.read() + b"\0")
     return h.hexdigest()[:length]
+
+
+def identity(dtype: str, device=None) -> dict:
+    """What computed a result, as a flat JSON-able dict: the package version and :func:`source_hash`,
+    the JAX and jaxlib versions, the dtype and the device kind (``platform:device_kind`` of
+    ``device``, default JAX's first local device).
+
+    A sweep's chunk is reused on resume only if its identity equals the running one; the dataset
+    records it in its attributes.  The device count is not part of it (it changes results by
+    round-off only, ``blfdsc_jax.sim.rollout.run_flat``).
+    """
+    import jax
+    import jaxlib
+
+    if device is None:
+        device = jax.local_devices()[0]
+    return {"package_version": __version__, "source_hash": source_hash(), "jax_version": jax.__version__,
+            "jaxlib_version": jaxlib.__version__, "dtype": str(dtype),
+            "device_kind": f"{device.platform}:{getattr(device, 'device_kind', device.platform)}"}

@@ -53,20 +53,22 @@ def test_auto_sweep_groups_cells_and_returns_them_in_grid_order(tmp_path):
     from blfdsc_jax.study import spec as S
 
     st = S.Study(name="auto")
-    st.axes = [S.parse_axis("theta0", "1.2,0,0.6,0.3"), S.parse_axis("k_zeta", "6,10")]
+    # the stable step at t = 0 shrinks with |theta0| (stiffness ~ K_eta/(I cos^2 theta)): packing order
+    # theta0 = 0, -0.3, 0.6, 1.2 differs from the (sorted) grid order -0.3, 0, 0.6, 1.2
+    st.axes = [S.parse_axis("theta0", "1.2,0,0.6,-0.3"), S.parse_axis("k_zeta", "6,10")]
     st.horizon, st.dt, st.chunk = 0.2, "auto", 2  # a chunk shares one time grid
     ds = bj.run_study(st, str(tmp_path / "out"), progress=False, heatmaps=False)
     order = np.load(tmp_path / "out" / "order.npy")
     assert sorted(order.tolist()) == list(range(8))
-    # the theta0 = 1.2 cells (stiffest at t = 0) are packed last, together
-    assert set(order[6:].tolist()) == {0, 1}  # grid cells (theta0 = 1.2, k_zeta = 6 and 10)
+    # the theta0 = 0 cells are packed first, the theta0 = 1.2 cells (stiffest at t = 0) last, together
+    assert set(order[:2].tolist()) == {2, 3} and set(order[6:].tolist()) == {6, 7}
     assert ds.attrs["dt"] == "auto"
-    direct = bj.rollout({"theta0": np.array([1.2, 0.0, 0.6, 0.3])[:, None], "k_zeta": np.array([6.0, 10.0])},
+    direct = bj.rollout({"theta0": np.array([-0.3, 0.0, 0.6, 1.2])[:, None], "k_zeta": np.array([6.0, 10.0])},
                         preset="paper", horizon=0.2, dt="auto")
     # same cells, but grouped differently (shared step): agreement at the integrator-error level
     np.testing.assert_allclose(ds["final_zeta"].values, direct["final_zeta"], atol=1e-8)
     steps = ds["n_steps"].values
-    assert steps[1:].max() < steps[0].min()  # the calm cells ran with fewer steps than the theta0 = 1.2 ones
+    assert steps[:-1].max() < steps[-1].min()  # the calm cells ran with fewer steps than the theta0 = 1.2 ones
 
 
 def test_auto_records_per_lane_sample_times():

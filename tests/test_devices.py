@@ -125,3 +125,22 @@ def test_two_processes_share_a_sweep_like_jax_distributed(tmp_path):
     two = bj.load_results(str(out / "results.nc"))
     for k in ("final_zeta", "max_abs_e_theta", "status", "rk4_excess"):
         np.testing.assert_allclose(two[k].values, one[k].values, rtol=RTOL, atol=ATOL, err_msg=k)
+
+
+def test_cli_refuses_more_cpu_devices_than_cores(tmp_path):
+    """--devices N with N above the cores cannot be honoured (the host devices would take turns)."""
+    import os
+    import subprocess
+    import sys
+
+    from blfdsc_jax.sim.devices import cpu_cores
+
+    n = cpu_cores() + 1
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    proc = subprocess.run([sys.executable, "-m", "blfdsc_jax.cli", "sweep", "--axis", "k_zeta=4,6", "--horizon", "0.01",
+                           "--devices", str(n), "--quiet", "--out", str(tmp_path / "o")],
+                          env=env, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 2
+    assert proc.stderr.strip() == (f"blfdsc: error: devices: {n} requested, but this process may run on {n - 1} CPU "
+                                   f"core(s), one host device each: use --devices {n - 1} or auto")
+    assert not (tmp_path / "o").exists()

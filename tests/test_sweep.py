@@ -2,6 +2,7 @@
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 
@@ -67,7 +68,7 @@ def test_plot_redraws_from_saved_results(uninterrupted, tmp_path, capsys):
                  "--out", str(out)]) == 0
     assert out.stat().st_size > 1000
     code = main(["plot", str(uninterrupted), "--x", "theta0", "--y", "k_zeta", "--metric", "nope"])
-    assert code == 2 and "metric 'nope'" in capsys.readouterr().err
+    assert code == 2 and "--metric: 'nope' is not a variable" in capsys.readouterr().err
 
 
 def test_resume_after_kill_9_is_identical(uninterrupted, tmp_path):
@@ -114,6 +115,11 @@ BAD_AXES = [
     (["--axis", "k_zeta=1:5:3", "--reference", "nope"], "reference must be one of"),
     (["--axis", "k_zeta=1:5:3", "--set", "mass=abc"], "mass must be a number"),
     (["--axis", "k_zeta=1:5:3", "--set", "bogus=1"], "unknown parameter 'bogus'"),
+    (["--axis", "theta0=0,0.5", "--set", "k_zeta=-2"],
+     "all 2 cells of the study are invalid: k_zeta must be > 0, got k_zeta = -2.0 (2 cells)"),
+    (["--axis", "k_zeta=4,6", "--set", "theta0=2"], "theta0 must satisfy |theta0| < pi/2 (Euler singularity), got"),
+    (["--axis", "k_zeta=-5:-1:3"], "all 3 cells of the study are invalid: k_zeta must be > 0 (3 cells)"),
+    (["--axis", "k_zeta=1:5:3", "--dtype", "float16"], "dtype must be float64 or float32"),
 ]
 
 
@@ -137,6 +143,14 @@ BAD_STUDIES = [
     ('horizon = "long"\n', "is not a number"),
     ('[axes]\nk_zeta = "1:2:3"\n[[heatmap]]\nx = "k_zeta"\ny = "tau1"\n', "is not an axis"),
     ('[axes\n', "not valid TOML"),
+    # [[heatmap]] entries are checked before anything runs, naming the TOML key
+    ('[axes]\nk_zeta = "1:2:3"\ntheta0 = "0,0.5"\n[[heatmap]]\nmetrics = ["rms_err"]\n',
+     "heatmap 1: metrics: 'rms_err' is not a variable"),
+    ('[axes]\nk_zeta = "1:2:3"\ntheta0 = "0,0.5"\n[[heatmap]]\nx = "k_zeta"\ny = "k_zeta"\n',
+     "heatmap 1: y: must be another axis than x"),
+    ('[axes]\nk_zeta = "1:2:3"\ntheta0 = "0,0.5"\n[[heatmap]]\nat = { tau1 = 0.6 }\n', "heatmap 1: at: 'tau1' is not an axis"),
+    ('[axes]\nk_zeta = "1:2:3"\ntheta0 = "0,0.5"\n[[heatmap]]\nreduce = "median"\n', "heatmap 1: reduce: must be one of"),
+    ('[set]\nalpha_tau = "eq19"\n[axes]\nk_zeta = "1:2:3"\n', "all 3 cells of the study are invalid: alpha_tau must be > 0"),
 ]
 
 
@@ -156,6 +170,9 @@ def test_invalid_cells_are_masked_with_reason(tmp_path, capsys):
     code = main(["sweep", "--axis", "tau2=0.5,1.5", "--set", "alpha_tau=eq19", "--set", "tau1=0.01",
                  "--horizon", "0.02", "--quiet", "--out", str(out)])
     assert code == 0
+    summary = capsys.readouterr().out  # a partly invalid grid is fine, and the summary counts it per rule
+    assert "cells: ok 1, invalid_config 1" in summary
+    assert "invalid cells: 1 of 2 (alpha_tau must be > 0 (derived from (19) as (tau2-1)/tau1 if 'eq19'): 1)" in summary
     ds = bj.load_results(str(out))
     assert list(ds["config_valid"].values) == [False, True]
     assert "alpha_tau must be > 0" in str(ds["invalid_reason"].values[0]) and ds["invalid_reason"].values[1] == ""
@@ -175,3 +192,136 @@ def test_axis_spec_parsing():
     np.testing.assert_allclose(S.parse_axis("k_zeta", "log:1:100:3").values, [1, 10, 100])
     np.testing.assert_allclose(S.parse_axis("k_zeta", "5, 7").values, [5, 7])
     np.testing.assert_allclose(S.parse_axis("k_zeta", [1, 2]).values, [1, 2])
+
+
+def test_every_variable_and_coordinate_is_described(uninterrupted):
+    ds = bj.load_results(str(uninterrupted))
+    for k in list(ds.data_vars) + list(ds.coords):
+        a = ds[k].attrs
+        assert a.get("long_name"), k
+        numeric = ds[k].dtype.kind in "fiu" and "flag_values" not in a
+        assert ("units" in a) == numeric, k  # units for numbers; booleans, codes and text carry none
+    assert list(ds["binding"].attrs["flag_values"]) == [0, 46, 47, 48]
+    assert ds["binding"].attrs["flag_meanings"].split()[1:] == ["eq46_delta_coupling", "eq47_beta_position",
+                                                              "eq48_beta_attitude"]
+    assert ds["ub_tau2_term"].attrs["units"] == "rad^2"  # (tau2 [s] eps2 [rad/s])^2
+    assert ds["k_zeta"].attrs["units"] == "1/s" and ds["k_zeta"].attrs["spec"] == "4:10:3"
+    assert "dt_max" not in ds.attrs  # a fixed-step run has no step cap
+    for key in ("source_hash", "jaxlib_version", "device_kind"):
+        assert ds.attrs[key], key
+    assert ds.attrs["title"] == "k_zeta x theta0 sweep"  # a sweep without a study file: titled by its axes
+
+
+def test_list_axes_are_sorted_and_range_values_exact(tmp_path, capsys):
+    out = tmp_path / "sorted"
+    assert main(["sweep", "--axis", "k_zeta=10,4,7", "--axis", "theta0=0:0.4:3", "--horizon", "0.02", "--chunk", "3",
+                 "--out", str(out)]) == 0  # chunks of 3 lanes: the fixture's compiled program
+    assert "note: axis k_zeta: values sorted ascending (given 10,4,7)" in capsys.readouterr().err
+    ds = bj.load_results(str(out))
+    assert ds["k_zeta"].values.tolist() == [4.0, 7.0, 10.0]
+    assert ds.sel(k_zeta=slice(4, 8), theta0=0.2).sizes["k_zeta"] == 2  # theta0 = 0.2 exactly, not 0.19999999999999998
+
+
+def _plot(capsys, *argv):
+    code = main(["plot", *argv])
+    o, e = capsys.readouterr()
+    return code, o.strip(), e.strip()
+
+
+def test_plot_checks_the_request_and_names_files_by_what_they_show(uninterrupted, tmp_path, capsys):
+    res = tmp_path / "r"
+    res.mkdir()
+    shutil.copy(uninterrupted / "results.nc", res / "results.nc")
+    for argv, msg in ((["--metric", "invalid_reason"], "--metric: 'invalid_reason' is text"),
+                      (["--metric", "conditions_margin", "--reduce", "any"], "--reduce: any needs a boolean metric"),
+                      (["--metric", "final_zeta"], "final_zeta' is a vector: choose a component")):
+        code, o, e = _plot(capsys, str(res), "--x", "theta0", *argv)
+        assert code == 2 and len(e.splitlines()) == 1 and msg in e, e
+    assert not (res / "heatmaps").exists()
+    code, o, e = _plot(capsys, str(res), "--x", "theta0", "--metric", "status", "--at", "k_zeta=7")
+    assert code == 0 and o.endswith(os.path.join("heatmaps", "status_vs_theta0_at_k_zeta=7.png"))
+    code, o, e = _plot(capsys, str(res), "--x", "theta0", "--y", "k_zeta", "--metric", "final_zeta[z]")
+    assert code == 0 and o.endswith("final_zeta_z_k_zeta_vs_theta0.png")
+    code, o, e = _plot(capsys, str(res), "--x", "theta0", "--metric", "rms_position_error", "--reduce", "mean")
+    assert code == 0 and o.endswith("rms_position_error_vs_theta0_mean.png")
+    for p in os.listdir(res / "heatmaps"):
+        assert (res / "heatmaps" / p).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+STUDY_TWO_AT = """
+title = "two fixed values"
+horizon = 0.02
+chunk = 3
+[axes]
+k_zeta = "4,7"
+theta0 = "0,0.6"
+A_eta = "10,50"
+[[heatmap]]
+metrics = ["status"]
+at = { A_eta = 10 }
+[[heatmap]]
+metrics = ["status"]
+at = { A_eta = 50 }
+"""
+
+
+def test_heatmaps_at_different_fixed_values_are_different_files(tmp_path, capsys):
+    path = tmp_path / "two.toml"
+    path.write_text(STUDY_TWO_AT)
+    assert main(["sweep", str(path), "--quiet", "--out", str(tmp_path / "o")]) == 0
+    assert sorted(os.listdir(tmp_path / "o" / "heatmaps")) == ["status_theta0_vs_k_zeta_at_A_eta=10.png",
+                                                               "status_theta0_vs_k_zeta_at_A_eta=50.png"]
+
+
+def test_one_axis_gets_lines_and_a_status_strip_and_no_axis_no_heatmaps(tmp_path, capsys):
+    assert main(["sweep", "--axis", "k_zeta=4,7", "--horizon", "0.02", "--quiet", "--out", str(tmp_path / "one")]) == 0
+    names = set(os.listdir(tmp_path / "one" / "heatmaps"))
+    assert {"status.png", "blf_held.png", "conditions_margin.png"} <= names
+    path = tmp_path / "cell.toml"
+    path.write_text("horizon = 0.02\n")
+    capsys.readouterr()
+    assert main(["sweep", str(path), "--quiet", "--out", str(tmp_path / "cell")]) == 0
+    assert "(one cell and no axes: no heatmaps)" in capsys.readouterr().out
+    assert sorted(os.listdir(tmp_path / "cell")) == ["chunks", "results.nc", "study.json"]
+
+
+def test_ctrl_c_says_the_finished_chunks_are_kept(tmp_path, capsys, monkeypatch):
+    from blfdsc_jax.study import engine as E
+
+    real, calls = E._Chunks.compute, []
+
+    def compute(self, c, progress):
+        calls.append(c)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return real(self, c, progress)
+
+    monkeypatch.setattr(E._Chunks, "compute", compute)
+    out = tmp_path / "ctrl_c"
+    assert main(["sweep", *AXES, *FAST, "--out", str(out)]) == 130
+    err = capsys.readouterr().err.strip()
+    assert err == (f"blfdsc: interrupted; the 1 finished chunk(s) of 3 in {out / 'chunks'} are kept: "
+                   "run the same command again to resume")
+    assert os.listdir(out / "chunks") == ["chunk_00000.npz"]
+
+
+def test_sweep_dtype_option_reaches_the_study():
+    from blfdsc_jax.cli import build_parser, sweep
+
+    args = build_parser().parse_args(["sweep", "--axis", "k_zeta=1,2", "--dtype", "float32"])
+    assert sweep.build_study(args).dtype == "float32"
+
+
+def test_the_readme_study_example_is_a_valid_study():
+    """The ```toml block under "Study files" checks and has valid cells (another test runs the snippets)."""
+    import re
+    import tomllib
+
+    from blfdsc_jax.study import engine as E
+
+    with open(os.path.join(REPO, "README.md")) as fh:
+        text = fh.read()
+    block = re.search(r"### Study files\n\n```toml\n(.*?)```", text, re.S).group(1)
+    st = S.study_from_dict(tomllib.loads(block), name="example")
+    plan = E.plan_study(st)
+    assert (plan.reasons == "").all() and len(st.heatmaps) == 2

@@ -16,21 +16,27 @@ def add_parser(sub):
                    help=f"study file (default {DEFAULT_STUDY} when no --axis is given)")
     s.add_argument("--out", default=None, metavar="DIR", help="output directory (default out/<study name>)")
     s.add_argument("--axis", action="append", metavar="NAME=SPEC",
-                   help="grid axis: a:b:n (n points, ends included), log:a:b:n, or v1,v2,... (repeatable)")
+                   help="grid axis: a:b:n (n points, ends included), log:a:b:n, or v1,v2,... (sorted ascending; "
+                        "repeatable)")
     s.add_argument("--set", action="append", metavar="NAME=VALUE", help="fix a parameter (repeatable)")
     s.add_argument("--preset", default=None, help="parameter preset (default: the study's, else paper)")
-    s.add_argument("--reference", default=None, metavar="NAME")
-    s.add_argument("--horizon", default=None, metavar="T")
+    s.add_argument("--reference", default=None, metavar="NAME",
+                   help="reference trajectory (blfdsc list references; default: the study's, else involute)")
+    s.add_argument("--horizon", default=None, metavar="T", help="simulated time per cell in s (default: the study's, else 10)")
     s.add_argument("--dt", default=None, metavar="DT|auto",
                    help="fixed RK4 step in s, or auto (stiffness-controlled, certified; default: the study's)")
     s.add_argument("--dt-max", default=None, metavar="S", help="largest step of --dt auto (default 2.5e-4 s)")
+    s.add_argument("--dtype", default=None, metavar="float64|float32",
+                   help="floating precision of the whole rollout (default: the study's, else float64)")
     s.add_argument("--chunk", default=None, metavar="N", help="lanes per compiled call (default 1024)")
     s.add_argument("--devices", default="auto", metavar="N|auto",
                    help="devices to split each chunk over (default auto: every GPU, or one CPU device per core)")
     s.add_argument("--distributed", action="store_true",
                    help="call jax.distributed.initialize() first: every process of the job runs its share of the "
                         "chunks into the shared --out (README, Scaling out)")
-    s.add_argument("--force", action="store_true", help="overwrite an output directory holding another study")
+    s.add_argument("--force", action="store_true",
+                   help="replace an output directory holding another study (removes only the files a sweep "
+                        "writes; a directory holding anything else is refused)")
     s.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
@@ -58,7 +64,22 @@ def setup_devices(args):
         import jax
 
         jax.distributed.initialize()  # cluster settings from the environment (SLURM, ...) or JAX_* variables
-    return None if want == "auto" else want
+    if want == "auto":
+        return None
+    _check_cpu_count(want)
+    return want
+
+
+def _check_cpu_count(n: int) -> None:
+    """An explicit CPU device count must fit the cores (JAX would create more host devices than
+    cores, and they would only take turns)."""
+    import jax
+
+    from ..sim.devices import cpu_cores
+
+    if jax.default_backend() == "cpu" and n > cpu_cores():
+        raise UsageError(f"devices: {n} requested, but this process may run on {cpu_cores()} CPU core(s), one "
+                         f"host device each: use --devices {cpu_cores()} or auto")
 
 
 def _device_text(n):
@@ -69,55 +90,93 @@ def _device_text(n):
     return f"{len(devs)} {devs[0].platform} device{'s' if len(devs) > 1 else ''} ({kind})"
 
 
+def build_study(args):
+    """The study of a ``sweep`` command line: the study file (or the default one) with the options applied."""
+    from ..study import spec as S
+
+    axes = []
+    for item in args.axis or ():
+        if "=" not in item:
+            raise UsageError(f"--axis takes NAME=SPEC, got {item!r}")
+        name, spec = item.split("=", 1)
+        axes.append(S.parse_axis(name.strip(), spec.strip()))
+    sets = parse_sets(args.set)
+    path = args.study
+    if path is None and not axes:
+        path = DEFAULT_STUDY
+        if not os.path.exists(path):
+            raise UsageError(f"no study given and {DEFAULT_STUDY} not found (run from the repository root)")
+    st = S.load_study(path) if path else S.Study(name="cli")
+    if args.preset is not None:
+        st.preset = args.preset
+        from ..model import params as P
+
+        if st.preset not in P.PRESETS:
+            raise UsageError(f"preset must be one of {', '.join(P.PRESETS)}, got {st.preset!r}")
+    horizon = parse_time("horizon", args.horizon, None) if args.horizon is not None else None
+    dt = None if args.dt is None else "auto" if args.dt == "auto" else parse_time("dt", args.dt, None)
+    dt_max = parse_time("dt_max", args.dt_max, None) if args.dt_max is not None else None
+    chunk = None
+    if args.chunk is not None:
+        c = parse_number("chunk", args.chunk)
+        if c != int(c) or c < 1:
+            raise UsageError(f"chunk must be a positive integer, got {args.chunk!r}")
+        chunk = int(c)
+    return S.apply_overrides(st, axes=axes, sets=sets, reference=args.reference, horizon=horizon, dt=dt, chunk=chunk,
+                             dt_max=dt_max, dtype=args.dtype)
+
+
 def run(args) -> int:
     from ..study import engine as E, spec as S
 
     n_devices = setup_devices(args)
+    report, out = E.RunReport(), None
     try:
-        axes = []
-        for item in args.axis or ():
-            if "=" not in item:
-                raise UsageError(f"--axis takes NAME=SPEC, got {item!r}")
-            name, spec = item.split("=", 1)
-            axes.append(S.parse_axis(name.strip(), spec.strip()))
-        sets = parse_sets(args.set)
-        path = args.study
-        if path is None and not axes:
-            path = DEFAULT_STUDY
-            if not os.path.exists(path):
-                raise UsageError(f"no study given and {DEFAULT_STUDY} not found (run from the repository root)")
-        st = S.load_study(path) if path else S.Study(name="cli")
-        if args.preset is not None:
-            st.preset = args.preset
-            from ..model import params as P
-
-            if st.preset not in P.PRESETS:
-                raise UsageError(f"preset must be one of {', '.join(P.PRESETS)}, got {st.preset!r}")
-        horizon = parse_time("horizon", args.horizon, None) if args.horizon is not None else None
-        dt = None if args.dt is None else "auto" if args.dt == "auto" else parse_time("dt", args.dt, None)
-        dt_max = parse_time("dt_max", args.dt_max, None) if args.dt_max is not None else None
-        chunk = None
-        if args.chunk is not None:
-            c = parse_number("chunk", args.chunk)
-            if c != int(c) or c < 1:
-                raise UsageError(f"chunk must be a positive integer, got {args.chunk!r}")
-            chunk = int(c)
-        st = S.apply_overrides(st, axes=axes, sets=sets, reference=args.reference, horizon=horizon, dt=dt, chunk=chunk,
-                               dt_max=dt_max)
-        S.check_study(st)
+        st = build_study(args)
+        plan = E.plan_study(st)  # every check (also: some cell is valid) before anything is printed or written
         out = args.out or os.path.join("out", st.name)
         if not args.quiet:
             print(f"sweep {st.name}: {st.n_cells} cells ({' x '.join(f'{a.name}[{len(a.values)}]' for a in st.axes) or 'one cell'}), "
-                  f"{st.horizon:g} s at {st.dt_text}, chunks of {min(st.chunk, st.n_cells)} lanes "
+                  f"{st.horizon:g} s at {st.dt_text}, {st.dtype}, chunks of {min(st.chunk, st.n_cells)} lanes "
                   f"on {_device_text(n_devices)} -> {out}",
                   file=sys.stderr, flush=True)
-        ds = E.run_study(st, out, force=args.force, progress=not args.quiet, devices=n_devices)
+            for a in st.axes:
+                if a.note:
+                    print(f"note: {a.note}", file=sys.stderr)
+        ds = E.run_study(st, out, force=args.force, progress=not args.quiet, devices=n_devices, plan=plan,
+                         report=report)
     except S.StudyError as e:
         raise UsageError(str(e)) from None
-    from ..sim.config import STATUS
+    except KeyboardInterrupt:
+        if out is None:
+            raise
+        done = report.reused + report.computed
+        print(f"blfdsc: interrupted; the {done} finished chunk(s) of {report.chunks} in {os.path.join(out, 'chunks')} "
+              "are kept: run the same command again to resume", file=sys.stderr)
+        return 130
+    print("\n".join(summary(ds, st, out, report)))
+    return 0
+
+
+def summary(ds, st, out: str, report) -> list[str]:
+    """The closing lines: what was written, cells per status, invalid cells per rule, chunks reused
+    and recomputed."""
     import numpy as np
 
-    counts = {name: int((np.asarray(ds["status"].values) == i).sum()) for i, name in enumerate(STATUS)}
-    print(f"wrote {os.path.join(out, 'results.nc')} and {os.path.join(out, 'heatmaps')}/")
-    print("cells: " + ", ".join(f"{k} {v}" for k, v in counts.items() if v))
-    return 0
+    from ..sim.config import STATUS
+
+    results = os.path.join(out, "results.nc")
+    lines = [f"wrote {results} and the heatmaps in {os.path.join(out, 'heatmaps')}/" if st.axes else
+             f"wrote {results} (one cell and no axes: no heatmaps)"]
+    status = np.asarray(ds["status"].values)
+    lines.append("cells: " + ", ".join(f"{name} {int((status == i).sum())}" for i, name in enumerate(STATUS)
+                                       if (status == i).any()))
+    reasons = np.asarray(ds["invalid_reason"].values).astype(str).ravel()
+    rules, counts = np.unique(reasons[reasons != ""], return_counts=True)
+    if len(rules):
+        lines.append(f"invalid cells: {int(counts.sum())} of {reasons.size} ("
+                     + "; ".join(f"{r}: {c}" for r, c in zip(rules, counts)) + ")")
+    if report.rejected or report.reused:
+        lines.append(f"chunks: {report.computed} computed ({len(report.rejected)} of them recomputed: damaged, "
+                     f"unreadable or from other code), {report.reused} reused")
+    return lines

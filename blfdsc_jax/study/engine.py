@@ -1,115 +1,120 @@
 """The sweep engine: a study's grid → chunks → one compiled vmapped call each → results.nc.
 
 Cells are flattened, split into chunks of ``chunk`` lanes (the last padded), and each chunk runs
-through the same compiled program (:func:`blfdsc_jax.sim.schemes.compiled`).  Completed chunks are
-persisted atomically under ``OUT/chunks``; rerunning the same study resumes, and the assembled
-dataset (:mod:`blfdsc_jax.study.dataset`) is bit-identical to an uninterrupted run.  Several
-processes (``jax.distributed``) may share one output directory, each running its share of chunks.
+through the same compiled program (:func:`blfdsc_jax.sim.schemes.compiled`).  The output directory
+is claimed first (:mod:`.outdir`: ``study.json`` written atomically before anything else), then
+completed chunks are persisted atomically under ``OUT/chunks`` with a checksum and the identity of
+what computed them (:mod:`.chunks`).  Rerunning the same study resumes: a chunk that is missing,
+unreadable, damaged or computed by other code is recomputed (one warning line each), so the
+assembled dataset (:mod:`.dataset`) is bit-identical to an uninterrupted run.  Several processes
+(``jax.distributed``) may share one output directory, each running its share of chunks.
 """
 
 from __future__ import annotations
 
 import hashlib
+import io
 import json
 import math
 import os
-import shutil
 import sys
 import time
-from typing import Mapping
+from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..provenance import identity
 from ..sim import rollout as R
 from ..sim.devices import lane_devices
+from .chunks import ChunkStore
 from .dataset import assemble
+from .outdir import Layout, OutDirError, atomic_write, claim
 from .progress import Progress, cells_speed, lane_steps_speed
-from .spec import Study, StudyError, check_study, grid_values, invalid_reasons
+from .spec import Study, StudyError, check_cells, check_study, grid_values, invalid_reasons
+
+SWEEP_LAYOUT = Layout("sweep", "study.json", files=("results.nc", "order.npy"),
+                      dirs={"chunks": ("chunk_*.npz",), "heatmaps": ("*.png",)})
+"""Everything a sweep writes into its output directory (and all that ``--force`` may remove)."""
 
 
-def _atomic_npz(path: str, arrays: Mapping[str, np.ndarray]) -> None:
-    tmp = f"{path}.tmp{os.getpid()}"  # per process: several may share the directory (jax.distributed)
-    with open(tmp, "wb") as fh:
-        np.savez(fh, **arrays)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
+@dataclass
+class Plan:
+    """A checked study, ready to run: its simulation config, flat grid and per-cell invalid reasons."""
+
+    cfg: object
+    flat: dict
+    reasons: np.ndarray
 
 
-def _atomic_text(path: str, text: str) -> None:
-    tmp = f"{path}.tmp{os.getpid()}"
-    with open(tmp, "w") as fh:
-        fh.write(text)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
+@dataclass
+class RunReport:
+    """What a run did with the chunks: reused as they were, computed, and rejected (chunk, why)."""
+
+    chunks: int = 0
+    reused: int = 0
+    computed: int = 0
+    rejected: list = field(default_factory=list)
 
 
-OUR_FILES = ("study.json", "results.nc", "chunks", "heatmaps", "README.txt", "order.npy")
+def plan_study(st: Study) -> Plan:
+    """Every check a study must pass before anything is written, including that some cell is valid."""
+    check_study(st)
+    cfg = R.make_config(horizon=st.horizon, dt=st.dt, reference=st.reference, dtype=st.dtype,
+                        check_every=st.check_every, dt_max=st.dt_max)
+    flat = grid_values(st)
+    reasons = invalid_reasons(st, flat)
+    check_cells(st, flat, reasons)
+    return Plan(cfg, flat, reasons)
 
 
-def prepare_out_dir(st: Study, out_dir: str, force: bool) -> str:
-    """Create or reuse the output directory; refuse another study's directory unless ``force``."""
-    fp = json.dumps(st.config_json(), sort_keys=True)
-    path = os.path.join(out_dir, "study.json")
-    if os.path.isdir(out_dir) and os.listdir(out_dir):
-        existing = None
-        if os.path.exists(path):
-            with open(path) as fh:
-                try:
-                    existing = json.dumps(json.load(fh)["config"], sort_keys=True)
-                except (ValueError, KeyError):
-                    existing = None
-        if existing != fp:
-            if not force:
-                what = "a different study" if existing is not None else "files that are not a blfdsc sweep"
-                raise StudyError(f"output directory {out_dir!r} holds {what}; use --force to overwrite it "
-                                 "or --out to choose another")
-            for name in os.listdir(out_dir):
-                full = os.path.join(out_dir, name)
-                if os.path.isdir(full) and not os.path.islink(full):
-                    shutil.rmtree(full)
-                else:
-                    os.remove(full)
-    os.makedirs(os.path.join(out_dir, "chunks"), exist_ok=True)
-    if not os.path.exists(path):
-        _atomic_text(path, json.dumps({"config": st.config_json(), "name": st.name, "title": st.title,
-                                       "fingerprint": hashlib.sha256(fp.encode()).hexdigest()}, indent=1))
+def claim_out_dir(st: Study, out_dir: str, force: bool) -> str:
+    """Claim ``out_dir`` for ``st`` (:func:`blfdsc_jax.study.outdir.claim`); returns the study's fingerprint."""
+    config = st.config_json()
+    fp = hashlib.sha256(json.dumps(config, sort_keys=True).encode()).hexdigest()
+    try:
+        claim(out_dir, SWEEP_LAYOUT, {"config": config, "name": st.name, "title": st.title, "fingerprint": fp},
+              force=force)
+    except OutDirError as e:
+        raise StudyError(str(e)) from None
     return fp
 
 
-def cell_order(st: Study, flat, cfg, out_dir: str) -> np.ndarray:
+def cell_order(st: Study, plan: Plan, out_dir: str) -> np.ndarray:
     """The order in which cells are packed into chunks: the grid's (C order) with a fixed ``dt``;
     with ``dt = "auto"`` the cells sorted by their stable step at t = 0 (largest first), so that
     a chunk, which shares one time grid, holds lanes that need about the same step.  Saved as
-    ``order.npy`` (resuming reuses it)."""
+    ``order.npy`` (resuming reuses it; an unreadable one is recomputed, and every chunk records
+    the cells it holds, so a changed order can never mix cells)."""
     n = st.n_cells
-    if not cfg.auto:
+    if not plan.cfg.auto:
         return np.arange(n)
     path = os.path.join(out_dir, "order.npy")
-    if os.path.exists(path):
-        order = np.load(path)
-        if order.shape == (n,):
+    try:
+        order = np.load(path, allow_pickle=False)
+        if order.shape == (n,) and np.array_equal(np.sort(order), np.arange(n)):
             return order
-    h0 = R.initial_stable_step(flat, st.reference, st.dtype)
+    except Exception:  # noqa: BLE001 - missing or unreadable: recompute (deterministic)
+        pass
+    h0 = R.initial_stable_step(plan.flat, st.reference, st.dtype)
     order = np.argsort(-np.where(np.isfinite(h0), h0, -np.inf), kind="stable")
-    tmp = f"{path}.tmp{os.getpid()}.npy"
-    np.save(tmp, order)
-    os.replace(tmp, path)
+    buf = io.BytesIO()
+    np.save(buf, order)
+    atomic_write(path, buf.getvalue())
     return order
 
 
 def run_study(st: Study, out_dir: str, *, force: bool = False, progress: bool = True, heatmaps: bool = True,
               stream=None, devices=None, process_index: int | None = None, process_count: int | None = None,
-              wait_timeout_s: float | None = None):
+              wait_timeout_s: float | None = None, plan: Plan | None = None, report: RunReport | None = None):
     """Run (or resume) a study into ``out_dir``; returns the xarray Dataset (also in results.nc).
 
     Each chunk's lanes are split over ``devices`` (default: every local device, see
     :func:`blfdsc_jax.sim.rollout.run_flat`).  With several JAX processes (``jax.distributed``; or
     ``process_index``/``process_count`` given) sharing ``out_dir`` on one filesystem, process i
     runs the chunks c with c mod count = i, then waits (at most ``wait_timeout_s``, default for
-    ever) for the others' chunk files; process 0 writes results.nc and the heatmaps, the others
-    return the same dataset without writing.
+    ever) for the others' chunk files, verifying them as its own; process 0 writes results.nc and
+    the heatmaps, the others return the same dataset without writing.  ``plan``: the result of
+    :func:`plan_study` if the caller already has it; ``report``: a :class:`RunReport` to fill.
     """
     import jax
 
@@ -117,51 +122,98 @@ def run_study(st: Study, out_dir: str, *, force: bool = False, progress: bool = 
     pc = jax.process_count() if process_count is None else int(process_count)
     if not 0 <= pi < pc:
         raise StudyError(f"process_index must be in [0, {pc}), got {pi}")
-
     devs = lane_devices(devices)
-
-    check_study(st)
-    cfg = R.make_config(horizon=st.horizon, dt=st.dt, reference=st.reference, dtype=st.dtype,
-                             check_every=st.check_every, dt_max=st.dt_max)
-    flat = grid_values(st)
-    reasons = invalid_reasons(st, flat)
-    prepare_out_dir(st, out_dir, force)
-    order = cell_order(st, flat, cfg, out_dir)
-    n, C = st.n_cells, st.chunk
-    n_chunks = math.ceil(n / C)
-    lanes = min(C, n)
-    chunk_dir = os.path.join(out_dir, "chunks")
-    def chunk_path(c):
-        return os.path.join(chunk_dir, f"chunk_{c:05d}.npz")
-
-    todo = [c for c in range(n_chunks) if not os.path.exists(chunk_path(c)) and c % pc == pi]
-    units = R.progress_units(cfg)  # progress units per chunk
-    speed = cells_speed(lanes / units) if cfg.auto else lane_steps_speed(lanes * cfg.n_steps / units)
-    bar = Progress(len(todo) * units, speed, enabled=progress, stream=stream)
-    if progress and len(todo) < n_chunks:
-        print(f"resuming: {n_chunks - len(todo)} of {n_chunks} chunks already done", file=stream or sys.stderr)
-    kill_after = int(os.environ.get("BLFDSC_TEST_KILL_AFTER_CHUNKS", "0"))  # test hook: a real kill -9
-    for j, c in enumerate(todo):
-        lo, hi = c * C, min(n, (c + 1) * C)
-        idx = np.arange(lo, lo + lanes)
-        idx[idx >= hi] = lo  # pad the last chunk with copies of its first cell (results discarded)
-        chunk_vals = {k: v[order[idx]] for k, v in flat.items()}
-
-        def report(done_units, total_units, j=j, c=c):
-            bar.update(j * units + done_units, note=f"chunk {c + 1}/{n_chunks} ({hi - lo} cells)")
-
-        out, _ = R.run_flat(chunk_vals, cfg, progress=report, devices=devs)
-        _atomic_npz(os.path.join(chunk_dir, f"chunk_{c:05d}.npz"), {k: v[: hi - lo] for k, v in out.items()})
-        if kill_after and j + 1 >= kill_after:
-            os.kill(os.getpid(), 9)
+    plan = plan or plan_study(st)
+    fingerprint = claim_out_dir(st, out_dir, force)
+    order = cell_order(st, plan, out_dir)
+    store = ChunkStore(os.path.join(out_dir, "chunks"), identity(st.dtype, devs[0]), fingerprint)
+    os.makedirs(store.dir, exist_ok=True)
+    runner = _Chunks(st, plan, store, order, devs, progress, stream, report if report is not None else RunReport())
+    parts = runner.run([c for c in range(runner.n) if c % pc == pi], announce=True)
     if pc > 1:
-        _wait_for_chunks([chunk_path(c) for c in range(n_chunks)], wait_timeout_s, progress, stream)
-    ds = assemble(st, out_dir, flat, reasons, cfg, devs, order, write=pi == 0)
+        _wait_for_chunks([store.path(c) for c in range(runner.n)], wait_timeout_s, progress, stream)
+        parts.update(runner.run([c for c in range(runner.n) if c not in parts]))  # the others': verified too
+    ds = assemble(st, out_dir, [parts[c] for c in range(runner.n)], plan.cfg, plan.flat, devs, order,
+                  write=pi == 0, identity=store.identity)
     if heatmaps and pi == 0:
         from . import heatmaps as H  # matplotlib only when drawing
 
         H.study_heatmaps(ds, os.path.join(out_dir, "heatmaps"), st)
     return ds
+
+
+@dataclass
+class _Chunks:
+    """Loading (verified) or computing a study's chunks."""
+
+    st: Study
+    plan: Plan
+    store: ChunkStore
+    order: np.ndarray
+    devs: tuple
+    progress: bool
+    stream: object
+    report: RunReport
+
+    @property
+    def n(self) -> int:
+        return math.ceil(self.st.n_cells / self.st.chunk)
+
+    def cells(self, c: int) -> np.ndarray:
+        """Grid cells of chunk ``c``, in packing order."""
+        return self.order[c * self.st.chunk: min(self.st.n_cells, (c + 1) * self.st.chunk)]
+
+    def run(self, chunks, announce: bool = False) -> dict[int, dict]:
+        """Chunk → arrays for ``chunks``: sound files reused, the others computed and saved."""
+        out, todo = {}, []
+        err = self.stream or sys.stderr
+        self.report.chunks += len(chunks)
+        for c in chunks:
+            arrays, why = self.store.load(c, self.cells(c))
+            if arrays is not None:
+                out[c] = arrays
+                continue
+            if why != "missing":
+                print(f"blfdsc: warning: chunk {c + 1}/{self.n} ({self.store.path(c)}) {why}; recomputing it", file=err)
+                self.report.rejected.append((c, why))
+            todo.append((c, why))
+        self.report.reused += len(out)
+        if announce and self.progress and out:
+            print(f"resuming: {len(out)} of {self.n} chunks already done", file=err)
+        cfg = self.plan.cfg
+        units = R.progress_units(cfg)
+        lanes = min(self.st.chunk, self.st.n_cells)
+        speed = cells_speed(lanes / units) if cfg.auto else lane_steps_speed(lanes * cfg.n_steps / units)
+        bar = Progress(len(todo) * units, speed, enabled=self.progress and bool(todo), stream=self.stream)
+        kill_after = int(os.environ.get("BLFDSC_TEST_KILL_AFTER_CHUNKS", "0"))  # test hook: a real kill -9
+        for j, (c, why) in enumerate(todo):
+            if why == "missing" and self.store.exists(c):  # another process of the same sweep finished it
+                arrays, _ = self.store.load(c, self.cells(c))
+                if arrays is not None:
+                    out[c] = arrays
+                    self.report.reused += 1
+                    continue
+
+            def on_progress(done, total, j=j, c=c):
+                bar.update(j * units + done, note=f"chunk {c + 1}/{self.n} ({len(self.cells(c))} cells)")
+
+            out[c] = self.compute(c, on_progress)
+            self.report.computed += 1
+            if kill_after and j + 1 >= kill_after:
+                os.kill(os.getpid(), 9)
+        bar.close()
+        return out
+
+    def compute(self, c: int, progress) -> dict:
+        """Run chunk ``c`` (padded to the chunk's lane count with copies of its first cell) and save it."""
+        cells = self.cells(c)
+        lanes = min(self.st.chunk, self.st.n_cells)
+        idx = np.concatenate([cells, np.full(lanes - len(cells), cells[0])])
+        out, _ = R.run_flat({k: v[idx] for k, v in self.plan.flat.items()}, self.plan.cfg, progress=progress,
+                            devices=self.devs)
+        arrays = {k: v[: len(cells)] for k, v in out.items()}
+        self.store.save(c, cells, arrays)
+        return arrays
 
 
 def _wait_for_chunks(paths, timeout_s, progress, stream):

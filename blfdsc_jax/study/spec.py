@@ -21,6 +21,7 @@ from ..model import params as P
 from ..model.references import REFERENCES
 from ..sim.config import DEFAULT_DT_MAX, validate_time
 from ..sim import rollout as R
+from .views import PlotError, study_plots
 
 MAX_CHUNKS = 10_000
 """A grid needing more chunk files than this is refused (raise ``chunk``)."""
@@ -32,7 +33,8 @@ DEFAULT_CHUNK = 1024
 STUDY_KEYS = ("title", "description", "preset", "reference", "horizon", "dt", "dt_max", "dtype", "chunk", "check_every",
               "set", "axes", "heatmap")
 HEATMAP_KEYS = ("x", "y", "at", "reduce", "metrics", "largest", "require")
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+"""2: chunks carry a checksum and their identity; range axes rounded to their decimal values."""
 
 
 class StudyError(ValueError):
@@ -42,8 +44,9 @@ class StudyError(ValueError):
 @dataclass
 class Axis:
     name: str
-    values: np.ndarray
+    values: np.ndarray  # ascending
     spec: str
+    note: str = ""  # what parsing changed (e.g. a list sorted), for the user
 
     def to_json(self):
         return {"name": self.name, "spec": self.spec, "values": [float(v) for v in self.values]}
@@ -73,6 +76,17 @@ class Study:
     @property
     def n_cells(self) -> int:
         return int(np.prod(self.shape)) if self.axes else 1
+
+    @property
+    def axis_values(self) -> dict[str, np.ndarray]:
+        return {a.name: a.values for a in self.axes}
+
+    @property
+    def label(self) -> str:
+        """The title, else one built from the axes (``k_zeta x theta0 sweep``), else the name."""
+        if self.title:
+            return self.title
+        return (" x ".join(a.name for a in self.axes) + " sweep") if self.axes else self.name
 
     def config_json(self) -> dict:
         """Everything that determines the numbers (the resume fingerprint)."""
@@ -110,8 +124,32 @@ def _num(where: str, text: Any) -> float:
     return v
 
 
+def decimal_values(vals: np.ndarray, tol: np.ndarray) -> np.ndarray:
+    """Each value as the shortest decimal (at most 15 significant digits) within ``tol`` of it.
+
+    ``np.linspace(0, 1.4, 8)`` gives 0.19999999999999998 for 0.2, so ``ds.sel(theta0=0.2)`` would
+    fail; the grid a user writes as ``0:1.4:8`` means the decimals 0, 0.2, ..., 1.4.  linspace and
+    logspace are accurate to a few ulps (~1e-15 relative), so a tolerance of 1e-12 (relative to
+    the axis, :func:`parse_axis`) recovers the intended decimal and never moves a value by more
+    than a physically meaningless 1e-12; where no short decimal is that close (a third, say) the
+    value keeps 12 or more significant digits.  Values that would collide are left as they were.
+    """
+    out = np.array(vals, dtype=float)
+    for i, v in enumerate(out):
+        for digits in range(1, 16):
+            r = float(f"{v:.{digits}g}")
+            if abs(r - v) <= tol[i]:
+                out[i] = r
+                break
+    return out if len(np.unique(out)) == len(out) else np.array(vals, dtype=float)
+
+
 def parse_axis(name: str, spec: Any) -> Axis:
-    """SPEC: ``a:b:n`` (n points, ends included), ``log:a:b:n``, ``v1,v2,...`` or a list of numbers."""
+    """SPEC: ``a:b:n`` (n points, ends included), ``log:a:b:n``, ``v1,v2,...`` or a list of numbers.
+
+    Range values are rounded to the decimals they stand for (:func:`decimal_values`); list values
+    are sorted ascending (the axis's :attr:`Axis.note` says so), so that ``ds.sel(k=slice(a, b))``
+    works on every dataset."""
     if name not in P.CANONICAL_NAMES:
         raise StudyError(f"unknown axis parameter {name!r}; known: {', '.join(P.CANONICAL_NAMES)}")
     where = f"axis {name}"
@@ -143,8 +181,10 @@ def parse_axis(name: str, spec: Any) -> Axis:
                 if a <= 0:
                     raise StudyError(f"{where}: log range {text!r} needs start > 0")
                 vals = np.logspace(math.log10(a), math.log10(b), n)
+                vals = decimal_values(vals, 1e-12 * vals)  # logspace's error is relative to each value
             else:
                 vals = np.linspace(a, b, n)
+                vals = decimal_values(vals, np.full(n, 1e-12 * max(abs(a), abs(b))))  # linspace's: to the span
         elif ":" in text:
             raise StudyError(f"{where}: {text!r} is not a:b:n, log:a:b:n or v1,v2,...")
         else:
@@ -156,10 +196,16 @@ def parse_axis(name: str, spec: Any) -> Axis:
         raise StudyError(f"{where}: {spec!r} is not a range or a list of numbers")
     if len(np.unique(vals)) != len(vals):
         raise StudyError(f"{where}: repeated values in {text!r}")
-    return Axis(name, vals.astype(float), text)
+    note = ""
+    if np.any(np.diff(vals) < 0):
+        note = f"axis {name}: values sorted ascending (given {text})"
+        vals = np.sort(vals)
+    return Axis(name, vals.astype(float), text, note)
 
 
 def parse_set_value(name: str, v: Any) -> Any:
+    """A [set] value: a number, ``eq19`` for alpha_tau, or three numbers (a list or ``"a,b,c"``) for
+    the Euler axes of K_eta / A_eta (a :class:`~blfdsc_jax.model.params.per_axis`: one lane)."""
     if name not in P.CANONICAL_NAMES:
         raise StudyError(f"unknown parameter {name!r} in [set]; known: {', '.join(P.CANONICAL_NAMES)}")
     if name == "alpha_tau" and isinstance(v, str) and v.strip().lower() == P.EQ19:
@@ -167,12 +213,12 @@ def parse_set_value(name: str, v: Any) -> Any:
     if isinstance(v, (list, tuple)):
         if name not in P.VECTOR_NAMES or len(v) != 3:
             raise StudyError(f"set {name}: takes one number" + (" or three" if name in P.VECTOR_NAMES else ""))
-        return [_num(f"set {name}", x) for x in v]
+        return P.per_axis(*(_num(f"set {name}", x) for x in v))
     if isinstance(v, str) and name in P.VECTOR_NAMES and "," in v:
         parts = v.split(",")
         if len(parts) != 3:
             raise StudyError(f"set {name}: takes one number or three comma-separated numbers, got {v!r}")
-        return [_num(f"set {name}", x) for x in parts]
+        return P.per_axis(*(_num(f"set {name}", x) for x in parts))
     return _num(f"set {name}", v)
 
 
@@ -242,7 +288,7 @@ def _int(where, v) -> int:
 
 
 def apply_overrides(st: Study, *, axes: Sequence[Axis] = (), sets: Mapping[str, Any] | None = None,
-                    reference=None, horizon=None, dt=None, chunk=None, dt_max=None) -> Study:
+                    reference=None, horizon=None, dt=None, chunk=None, dt_max=None, dtype=None) -> Study:
     """Command-line options override the study file: an --axis replaces (or adds) that axis,
     a --set fixes a parameter (removing a study axis of that name)."""
     sets = dict(sets or {})
@@ -271,6 +317,8 @@ def apply_overrides(st: Study, *, axes: Sequence[Axis] = (), sets: Mapping[str, 
         st.dt_max = dt_max
     if chunk is not None:
         st.chunk = chunk
+    if dtype is not None:
+        st.dtype = dtype
     return st
 
 
@@ -300,14 +348,32 @@ def check_study(st: Study) -> None:
     if n_chunks > MAX_CHUNKS:
         raise StudyError(f"grid of {st.n_cells} cells needs {n_chunks} chunks of {st.chunk} lanes; "
                          f"at most {MAX_CHUNKS} are allowed: raise --chunk or coarsen the grid")
-    for h in st.heatmaps:
-        for key in ("x", "y", "largest"):
-            if key in h and h[key] not in names:
-                raise StudyError(f"heatmap {key} = {h[key]!r} is not an axis of the study ({', '.join(names)})")
+    if st.heatmaps and not st.axes:
+        raise StudyError("heatmap: the study has no [axes] to draw")
+    try:
+        study_plots(st.heatmaps, st.axis_values)
+    except PlotError as e:
+        raise StudyError(str(e)) from None
     try:
         P.resolve(st.sets, preset=st.preset)
     except P.ParameterError as e:
         raise StudyError(str(e)) from None
+
+
+def check_cells(st: Study, flat: Mapping[str, np.ndarray], reasons: np.ndarray) -> None:
+    """A study must have a valid cell: one whose every cell breaks a rule is bad input, naming each
+    rule, how many cells break it and the value when it is the same in all of them (a partly
+    invalid grid is fine: those cells are masked, :func:`invalid_reasons`)."""
+    if np.any(reasons == ""):
+        return
+    parts = []
+    for rule, count in zip(*np.unique(reasons, return_counts=True)):
+        name = rule.split()[0]
+        vals = np.unique(np.asarray(flat[name])[reasons == rule], axis=0) if name in flat else ()
+        got = f", got {name} = {np.asarray(vals[0]).tolist()}" if len(vals) == 1 else ""
+        parts.append(rule + got + ("" if st.n_cells == 1 else f" ({count} cells)"))
+    head = "the study's only cell is invalid" if st.n_cells == 1 else f"all {st.n_cells} cells of the study are invalid"
+    raise StudyError(f"{head}: " + "; ".join(parts))
 
 
 # ----------------------------------------------------------------------------- grid

@@ -1,0 +1,250 @@
+"""Output safety (issue 14): --force never deletes a user's files, damaged chunks heal, resumes never
+mix code versions, and processes starting one sweep at the same moment all succeed.
+
+One uninterrupted 3x2 sweep (3 chunks of 2 cells, 0.02 s) is the reference every healed or raced
+run must reproduce exactly: same code, same devices, so every number and every attribute agrees
+(``xarray.testing.assert_identical``, attributes included: none differs legitimately here).
+"""
+
+import io
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+import xarray as xr
+
+import blfdsc_jax as bj
+from blfdsc_jax.cli import main
+from blfdsc_jax.study import chunks as C, engine as E, outdir, spec as S
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+AXES = ["--axis", "k_zeta=4:10:3", "--axis", "theta0=0,0.6"]
+FAST = ["--horizon", "0.02", "--chunk", "2", "--quiet"]
+# subprocesses see the same two host devices as this process (conftest), whatever the core count
+SUB_ENV = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
+
+
+def study(horizon=0.02):
+    st = S.Study(name="cli")
+    st.axes = [S.parse_axis("k_zeta", "4:10:3"), S.parse_axis("theta0", "0,0.6")]
+    st.horizon, st.chunk = horizon, 2
+    return st
+
+
+def run(out, stream=None, report=None):
+    return bj.run_study(study(), str(out), progress=False, heatmaps=False, stream=stream, report=report)
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    out = tmp_path_factory.mktemp("safety") / "ref"
+    run(out)
+    return out
+
+
+def load(out):
+    return bj.load_results(str(out))
+
+
+def one_line_error(capsys, argv):
+    code = main(argv)
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and err[0].startswith("blfdsc: error: "), err
+    return err[0]
+
+
+def snapshot(path):
+    """Every file under ``path`` with its bytes (to show that nothing changed)."""
+    out = {}
+    for root, _, files in os.walk(path):
+        for f in files:
+            full = os.path.join(root, f)
+            with open(full, "rb") as fh:
+                out[os.path.relpath(full, path)] = fh.read()
+    return out
+
+
+# ----------------------------------------------------------------------------- --force
+
+def test_a_directory_of_user_files_is_refused_with_and_without_force(tmp_path, capsys):
+    out = tmp_path / "mine"
+    (out / "data").mkdir(parents=True)
+    (out / "notes.txt").write_text("my notes")
+    (out / "data" / "run.csv").write_text("1,2,3")
+    before = snapshot(out)
+    for force in ([], ["--force"]):
+        msg = one_line_error(capsys, ["sweep", *AXES, *FAST, "--out", str(out), *force])
+        assert "holds 'data/' but no study.json" in msg and "--force removes only a sweep's own files" in msg, msg
+    assert snapshot(out) == before
+
+
+def test_force_refuses_a_sweep_directory_holding_a_foreign_file(reference, tmp_path, capsys):
+    out = tmp_path / "sweep"
+    shutil.copytree(reference, out)
+    (out / "notes.txt").write_text("keep me")
+    before = snapshot(out)
+    argv = ["sweep", *AXES, "--horizon", "0.03", "--chunk", "2", "--quiet", "--out", str(out)]
+    msg = one_line_error(capsys, argv)  # without --force: another study, saying what differs
+    assert "holds a different study (horizon 0.02 there, 0.03 here)" in msg and "--force" in msg, msg
+    msg = one_line_error(capsys, argv + ["--force"])
+    assert "holds 'notes.txt', which blfdsc did not write" in msg, msg
+    assert snapshot(out) == before
+    (out / "notes.txt").unlink()
+    (out / "heatmaps").mkdir()
+    (out / "heatmaps" / "draft.txt").write_text("inside a folder the sweep writes, but not a file it writes")
+    msg = one_line_error(capsys, argv + ["--force"])
+    assert "holds 'heatmaps/draft.txt'" in msg, msg
+
+
+def test_force_replaces_only_the_sweeps_own_files(reference, tmp_path, capsys):
+    out = tmp_path / "sweep"
+    shutil.copytree(reference, out)
+    (out / "chunks" / "chunk_00002.npz.tmp123").write_bytes(b"half a chunk")  # left by a killed process
+    assert main(["sweep", *AXES, "--horizon", "0.03", "--chunk", "2", "--quiet", "--force", "--out", str(out)]) == 0
+    assert sorted(os.listdir(out)) == ["chunks", "heatmaps", "results.nc", "study.json"]
+    assert sorted(os.listdir(out / "chunks")) == [f"chunk_0000{i}.npz" for i in range(3)]
+    assert json.loads((out / "study.json").read_text())["config"]["horizon"] == 0.03
+    assert load(out).attrs["horizon"] == 0.03
+
+
+def test_the_owned_list_is_one_reusable_layout(tmp_path):
+    """A later command claims its own directories with its own layout (e.g. a frontier's)."""
+    layout = outdir.Layout("frontier", "frontier.json", files=("frontier.nc",), dirs={"runs": ("run_*.npz",)})
+    d = tmp_path / "f"
+    assert outdir.claim(str(d), layout, {"config": {"along": "k_zeta"}}) is True
+    assert outdir.claim(str(d), layout, {"config": {"along": "k_zeta"}}) is False  # the same: resume
+    (d / "runs").mkdir()
+    (d / "runs" / "run_1.npz").write_bytes(b"x")
+    (d / "frontier.nc").write_bytes(b"x")
+    with pytest.raises(outdir.OutDirError, match=r"different frontier \(along k_zeta there, theta0 here\)"):
+        outdir.claim(str(d), layout, {"config": {"along": "theta0"}})
+    assert outdir.claim(str(d), layout, {"config": {"along": "theta0"}}, force=True) is True
+    assert sorted(os.listdir(d)) == ["frontier.json"]
+    assert E.SWEEP_LAYOUT.marker == "study.json" and "results.nc" in E.SWEEP_LAYOUT.files
+
+
+# ----------------------------------------------------------------------------- healing chunks
+
+def _truncate(path):
+    data = path.read_bytes()
+    path.write_bytes(data[: len(data) // 2])
+
+
+def _garbage(path):
+    path.write_bytes(np.random.default_rng(14).bytes(path.stat().st_size))
+
+
+def _rewrite(path, edit):
+    with np.load(path) as z:
+        arrays = {k: z[k] for k in z.files}
+    edit(arrays)
+    with open(path, "wb") as fh:
+        np.savez(fh, **arrays)
+
+
+def _other_identity(path):
+    def edit(a):
+        meta = json.loads(str(a[C.META]))
+        meta["identity"]["source_hash"] = "0" * 16  # valid checksum, other code
+        a[C.META] = np.array(json.dumps(meta))
+    _rewrite(path, edit)
+
+
+def _flipped_value(path):
+    def edit(a):
+        a["final_position_error"] = a["final_position_error"] + 1.0  # the metadata untouched
+    _rewrite(path, edit)
+
+
+def _no_metadata(path):
+    _rewrite(path, lambda a: a.pop(C.META))
+
+
+DAMAGE = [(_truncate, "unreadable"), (_garbage, "unreadable"), (_other_identity, "was computed by other code "
+          "(source_hash 0000000000000000 there"), (_flipped_value, "fails its checksum"),
+          (_no_metadata, "has no checksum")]
+
+
+@pytest.mark.parametrize("damage,why", DAMAGE, ids=[d.__name__.strip("_") for d, _ in DAMAGE])
+def test_a_bad_chunk_is_recomputed_with_one_warning(reference, tmp_path, damage, why):
+    out = tmp_path / "resume"
+    shutil.copytree(reference, out)
+    (out / "results.nc").unlink()
+    damage(out / "chunks" / "chunk_00001.npz")
+    err, report = io.StringIO(), E.RunReport()
+    run(out, stream=err, report=report)
+    lines = err.getvalue().strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("blfdsc: warning: chunk 2/3 (") and why in lines[0], lines
+    assert lines[0].endswith("; recomputing it")
+    assert (report.reused, report.computed, [c for c, _ in report.rejected]) == (2, 1, [1])
+    xr.testing.assert_identical(load(out), load(reference))
+
+
+def test_the_summary_counts_recomputed_chunks(reference, tmp_path, capsys):
+    out = tmp_path / "resume"
+    shutil.copytree(reference, out)
+    _garbage(out / "chunks" / "chunk_00000.npz")
+    assert main(["sweep", *AXES, *FAST, "--out", str(out)]) == 0
+    o, e = capsys.readouterr()
+    assert "chunks: 1 computed (1 of them recomputed: damaged, unreadable or from other code), 2 reused" in o
+    assert e.count("blfdsc: warning: chunk 1/3") == 1
+
+
+def test_an_interrupted_write_leaves_nothing_a_resume_trusts(reference, tmp_path):
+    out = tmp_path / "killed"
+    cmd = [sys.executable, "-m", "blfdsc_jax.cli", "sweep", *AXES, *FAST, "--out", str(out)]
+    env = dict(SUB_ENV, BLFDSC_TEST_KILL_MID_WRITE="chunk_00001.npz")
+    proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300, cwd=REPO)
+    assert proc.returncode == -9, proc.stderr  # SIGKILL with half of chunk 2's bytes on disk
+    names = sorted(os.listdir(out / "chunks"))
+    assert names[0] == "chunk_00000.npz" and len(names) == 2 and names[1].startswith("chunk_00001.npz.tmp")
+    assert os.path.getsize(out / "chunks" / names[1]) > 0 and not (out / "results.nc").exists()
+    err = io.StringIO()
+    run(out, stream=err)
+    assert err.getvalue() == ""  # the partial file is no chunk: nothing to warn about
+    xr.testing.assert_identical(load(out), load(reference))
+
+
+# ----------------------------------------------------------------------------- starting together
+
+def test_processes_starting_one_sweep_at_the_same_moment_all_succeed(reference, tmp_path):
+    """Two processes pause between creating the directory (holding only their half-made study.json)
+    and publishing study.json, until a third one (this process) has found that partial directory,
+    claimed it and finished the whole sweep; then both publish: they lose, verify and resume."""
+    out, release = tmp_path / "race", tmp_path / "release"
+    env = dict(SUB_ENV, BLFDSC_TEST_CLAIM_PAUSE=str(release))
+    cmd = [sys.executable, "-m", "blfdsc_jax.cli", "sweep", *AXES, *FAST, "--out", str(out)]
+    procs = [subprocess.Popen(cmd, env=env, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+             for _ in range(2)]
+    try:
+        t0 = time.monotonic()
+        while len([f for f in os.listdir(out) if f.startswith("study.json.tmp")] if out.exists() else []) < 2:
+            assert time.monotonic() - t0 < 240 and all(p.poll() is None for p in procs), "processes did not pause"
+            time.sleep(0.05)
+        assert not (out / "study.json").exists()  # the race: a directory without its study record
+        run(out)
+        assert (out / "results.nc").exists()
+    finally:
+        release.write_text("go")
+        outs = [p.communicate(timeout=300) for p in procs]
+    for p, (so, se) in zip(procs, outs):
+        assert p.returncode == 0, se[-2000:]
+        assert "wrote" in so
+    assert not [f for f in os.listdir(out) if ".tmp" in f]
+    xr.testing.assert_identical(load(out), load(reference))
+
+
+def test_a_different_study_racing_for_the_directory_is_refused(tmp_path):
+    """The exclusive claim: whoever publishes study.json first owns the directory."""
+    layout = E.SWEEP_LAYOUT
+    d = tmp_path / "d"
+    d.mkdir()
+    (d / "study.json.tmp999").write_text("{}")  # another process's half-made record: not foreign
+    assert outdir.claim(str(d), layout, {"config": {"horizon": 1.0}}) is True
+    with pytest.raises(outdir.OutDirError, match="holds a different study"):
+        outdir.claim(str(d), layout, {"config": {"horizon": 2.0}})
