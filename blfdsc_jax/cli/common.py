@@ -93,3 +93,39 @@ def reference_arg(p):
                    help=f"reference trajectory: {', '.join(REFERENCES)} (default involute)")
 
 
+
+
+def step_args(p, defaults_from: str = "the scheme's") -> None:
+    """The integration options every simulating command shares: scheme, step, tolerances, samples."""
+    from ..sim.config import (DEFAULT_DT, DEFAULT_DT_MAX, DEFAULT_SAMPLE_DT, SCHEMES, STIFF_ALIAS, STIFF_ATOL,
+                              STIFF_DT_MAX, STIFF_RTOL)
+
+    p.add_argument("--scheme", default=None, metavar="NAME",
+                   help=f"integration scheme: rk4 (the default: classical RK4) or stiff (= {STIFF_ALIAS}, an L-stable "
+                        f"Rosenbrock method; also {', '.join(s for s in SCHEMES if s != 'rk4')}; default: {defaults_from})")
+    p.add_argument("--dt", default=None, metavar="DT|auto",
+                   help=f"step in s, or auto: rk4's stiffness-controlled step (rk4 default {DEFAULT_DT:g}) or the stiff "
+                        "scheme's adaptive steps (its default); fixed steps are rounded down to whole steps per horizon")
+    p.add_argument("--dt-max", default=None, metavar="S",
+                   help=f"largest step with --dt auto (default {DEFAULT_DT_MAX:g} s for rk4, {STIFF_DT_MAX:g} s stiff)")
+    p.add_argument("--rtol", default=None, metavar="R",
+                   help=f"stiff scheme: relative tolerance of its adaptive steps (default {STIFF_RTOL:g})")
+    p.add_argument("--atol", default=None, metavar="A",
+                   help=f"stiff scheme: absolute tolerance (default {STIFF_ATOL:g})")
+    p.add_argument("--sample-dt", default=None, metavar="S",
+                   help=f"stiff scheme: seconds between the metric samples taken from its dense output "
+                        f"(default {DEFAULT_SAMPLE_DT:g})")
+
+
+def step_options(args) -> dict[str, Any]:
+    """The options of :func:`step_args` that were given, parsed (absent ones left out)."""
+    out = {}
+    if args.scheme is not None:
+        out["scheme"] = args.scheme.strip()
+    if args.dt is not None:
+        out["dt"] = "auto" if args.dt.strip() == "auto" else parse_time("dt", args.dt, None)
+    for name in ("dt_max", "rtol", "atol", "sample_dt"):
+        text = getattr(args, name)
+        if text is not None:
+            out[name] = parse_time(name, text, None)
+    return out

@@ -8,11 +8,11 @@ import sys
 import numpy as np
 
 from ..model import params as P
-from .common import UsageError, jsonable, parse_sets, parse_time, reference_arg
+from .common import UsageError, jsonable, parse_sets, parse_time, reference_arg, step_args, step_options
 
 
 def add_parser(sub):
-    from ..sim.config import DEFAULT_DT, DEFAULT_HORIZON
+    from ..sim.config import DEFAULT_HORIZON
 
     s = sub.add_parser("simulate", help="one closed-loop run: metrics, optional Fig. 2/3 plots")
     s.add_argument("--preset", default="paper", help=f"parameter preset: {', '.join(P.PRESETS)} (default paper)")
@@ -20,9 +20,7 @@ def add_parser(sub):
     s.add_argument("--set", action="append", metavar="NAME=VALUE",
                    help="override a parameter (repeatable; blfdsc list params; K_eta=a,b,c sets the three axes)")
     s.add_argument("--horizon", default=None, metavar="T", help=f"simulated time in s (default {DEFAULT_HORIZON:g})")
-    s.add_argument("--dt", default=None, metavar="DT|auto",
-                   help=f"RK4 step in s (default {DEFAULT_DT:g}), or auto: stiffness-controlled, certified")
-    s.add_argument("--dt-max", default=None, metavar="S", help="largest step of --dt auto (default 2.5e-4 s)")
+    step_args(s, "rk4")
     s.add_argument("--dtype", default="float64", choices=("float64", "float32"),
                    help="floating-point precision (default float64; float32 is an opt-in, see README, Precision)")
     s.add_argument("--json", action="store_true", help="print exactly one JSON object on stdout")
@@ -35,9 +33,7 @@ def run(args) -> int:
     from ..sim import config as C, rollout as R
 
     horizon = parse_time("horizon", args.horizon, C.DEFAULT_HORIZON)
-    dt = "auto" if args.dt == "auto" else parse_time("dt", args.dt, C.DEFAULT_DT)
-    dt_max = parse_time("dt_max", args.dt_max, C.DEFAULT_DT_MAX)
-    C.validate_time(horizon, dt, dt_max)
+    steps = step_options(args)
     record_every = parse_time("record_every", args.record_every, None)
     if record_every is not None and args.plot is None:
         raise UsageError("record_every sets the sampling of the --plot figures: give --plot DIR with it")
@@ -52,19 +48,20 @@ def run(args) -> int:
     values = P.broadcast(P.resolve(sets, preset=args.preset))
     R.validate_single(values, reference=ref)
     record = args.plot is not None
-    cfg = C.make_config(horizon=horizon, dt=dt, dt_max=dt_max, reference=ref, dtype=args.dtype, record=record,
-                        record_every=record_every)
+    cfg = C.make_config(horizon=horizon, reference=ref, dtype=args.dtype, record=record, record_every=record_every,
+                        **steps)
     if not args.json:
-        steps = "stiffness-controlled RK4 steps" if cfg.auto else f"{cfg.n_steps} RK4 steps"
-        print(f"simulating {horizon:g} s at {cfg.dt_text} ({steps}, {args.dtype}); compiling on the first run "
-              "on this machine (~10 s), loaded from the compilation cache after that", file=sys.stderr, flush=True)
+        n = ("adaptive steps" if cfg.stiff else "stiffness-controlled RK4 steps") if cfg.auto else \
+            f"{cfg.n_steps} {'steps' if cfg.stiff else 'RK4 steps'}"
+        print(f"simulating {horizon:g} s at {cfg.dt_text} ({n}, {args.dtype}); compiling on the first run "
+              "on this machine (~10-30 s), loaded from the compilation cache after that", file=sys.stderr, flush=True)
     from ..study.progress import Progress, lane_steps_speed, sim_time_speed
 
     units = R.progress_units(cfg)
-    speed = sim_time_speed(horizon / units) if cfg.auto else lane_steps_speed(cfg.n_steps / units)
+    speed = sim_time_speed(horizon / units) if cfg.auto or cfg.stiff else lane_steps_speed(cfg.n_steps / units)
     bar = Progress(units, speed, stream=sys.stderr, desc="simulate ", delay=2.0)
-    res = R.rollout(values, preset=None, horizon=horizon, dt=dt, dt_max=dt_max, reference=ref, dtype=args.dtype,
-                    record=record, record_every=record_every, progress=lambda done, total: bar.update(done))
+    res = R.rollout(values, preset=None, horizon=horizon, reference=ref, dtype=args.dtype, record=record,
+                    record_every=record_every, progress=lambda done, total: bar.update(done), **steps)
     bar.close()
     changed = changed_parameters(res.params, args.preset)
     plots = []
@@ -139,9 +136,10 @@ def result_json(res, changed, args, ref, plots) -> dict:
     event = first_event(res)
     out["first_event"] = None if event is None else {"event": event[0], "t": event[2]}
     cfg = res.config
-    out["config"] = {"preset": args.preset, "reference": ref, "horizon": cfg.horizon,
+    out["config"] = {"preset": args.preset, "reference": ref, "horizon": cfg.horizon, "scheme": cfg.scheme,
                      "dt": "auto" if cfg.auto else cfg.step, "dt_max": cfg.dt_max if cfg.auto else cfg.step,
                      "n_steps": int(res["n_steps"]), "dtype": cfg.dtype,
+                     **({"rtol": cfg.rtol, "atol": cfg.atol, "sample_dt": cfg.sample_dt} if cfg.stiff else {}),
                      "params": {k: jsonable(v) for k, v in res.params.items()},
                      "changed": {k: jsonable(v) for k, v in changed.items()}}
     if plots:
@@ -158,7 +156,9 @@ def ending_text(res) -> tuple[str, str]:
     if event is not None:
         _, what, t = event
     elif bool(res["stalled"]):
-        what, t = "dt auto stalled (needed a step below dt_max/1000)", t_end
+        what = ("the stiff scheme needed a step below its floor" if res.config.stiff
+                else "dt auto stalled (needed a step below dt_max/1000)")
+        t = t_end
     else:
         return f"at the horizon, t = {t_end:.4g} s", ""
     return (f"{what} at t = {t:.4g} s; every metric below is up to then (final state at t = {t_end:.4g} s)",
@@ -177,14 +177,17 @@ def summary_text(res, ref, preset, changed, plots) -> str:
     lines = [
         f"BLF-DSC closed loop: {run_label(preset, ref, changed)}",
         f"  settings                      reference {ref}, horizon {cfg.horizon:g} s, {cfg.dt_text}, "
-        f"{int(r['n_steps'])} RK4 steps (smallest {float(r['min_dt']):.3g} s), {cfg.dtype}",
+        f"{int(r['n_steps'])} {'steps' if cfg.stiff else 'RK4 steps'} (smallest {float(r['min_dt']):.3g} s"
+        + (f", {int(r['n_rejected'])} rejected" if cfg.stiff else "") + f"), {cfg.dtype}",
         f"  parameters                    {over + ' (the others' if over else 'all'} as preset {preset}"
         + (")" if over else ""),
         f"  status                        {STATUS[int(r['status'])]}",
         f"  run ended                     {ended}",
         "numerical certificate",
-        f"  numerically resolved          {yes('numerically_resolved')}   (RK4 over-amplification {f('rk4_excess', '.2e')}, "
-        f"stiffness dt*rho/2.785 = {f('rk4_stiffness_ratio', '.3f')})",
+        f"  numerically resolved          {yes('numerically_resolved')}   "
+        + (f"(largest error estimate of an accepted step {f('err_max', '.3f')} of the tolerance; L-stable scheme: "
+           "no stability bound on the step)" if cfg.stiff else
+           f"(RK4 over-amplification {f('rk4_excess', '.2e')}, stiffness dt*rho/2.785 = {f('rk4_stiffness_ratio', '.3f')})"),
         f"  finite                        {yes('finite')}" + ("" if bool(r["finite"]) else f"   (first non-finite at t = {f('t_nonfinite')} s)"),
         "tracking",
         f"  final |e_zeta|                {f('final_position_error')} m   (at t = {f('t_end')} s)",

@@ -5,7 +5,7 @@ from __future__ import annotations
 import os
 import sys
 
-from .common import UsageError, parse_number, parse_sets, parse_time
+from .common import UsageError, parse_number, parse_sets, parse_time, step_args, step_options
 
 DEFAULT_STUDY = os.path.join("studies", "default.toml")
 
@@ -23,9 +23,7 @@ def add_parser(sub):
     s.add_argument("--reference", default=None, metavar="NAME",
                    help="reference trajectory (blfdsc list references; default: the study's, else involute)")
     s.add_argument("--horizon", default=None, metavar="T", help="simulated time per cell in s (default: the study's, else 10)")
-    s.add_argument("--dt", default=None, metavar="DT|auto",
-                   help="fixed RK4 step in s, or auto (stiffness-controlled, certified; default: the study's)")
-    s.add_argument("--dt-max", default=None, metavar="S", help="largest step of --dt auto (default 2.5e-4 s)")
+    step_args(s, "the study's, else rk4")
     s.add_argument("--dtype", default=None, metavar="float64|float32",
                    help="floating precision of the whole rollout (default: the study's, else float64)")
     s.add_argument("--chunk", default=None, metavar="N", help="lanes per compiled call (default 1024)")
@@ -114,16 +112,14 @@ def build_study(args):
         if st.preset not in P.PRESETS:
             raise UsageError(f"preset must be one of {', '.join(P.PRESETS)}, got {st.preset!r}")
     horizon = parse_time("horizon", args.horizon, None) if args.horizon is not None else None
-    dt = None if args.dt is None else "auto" if args.dt == "auto" else parse_time("dt", args.dt, None)
-    dt_max = parse_time("dt_max", args.dt_max, None) if args.dt_max is not None else None
     chunk = None
     if args.chunk is not None:
         c = parse_number("chunk", args.chunk)
         if c != int(c) or c < 1:
             raise UsageError(f"chunk must be a positive integer, got {args.chunk!r}")
         chunk = int(c)
-    return S.apply_overrides(st, axes=axes, sets=sets, reference=args.reference, horizon=horizon, dt=dt, chunk=chunk,
-                             dt_max=dt_max, dtype=args.dtype)
+    return S.apply_overrides(st, axes=axes, sets=sets, reference=args.reference, horizon=horizon, chunk=chunk,
+                             dtype=args.dtype, **step_options(args))
 
 
 def run(args) -> int:

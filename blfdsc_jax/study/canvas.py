@@ -108,6 +108,8 @@ def footer(ds) -> str:
     dt = a.get("dt")
     step = f"dt auto <= {a['dt_max']:g} s" if dt == "auto" and "dt_max" in a else \
         f"dt {float(dt):.3g} s" if dt not in (None, "auto") else "dt ?"
+    if a.get("scheme", "rk4") != "rk4":
+        step = f"{a['scheme']}, " + (f"rtol {a['rtol']:g}, atol {a['atol']:g}" if dt == "auto" else step)
     preset = a.get("preset", "paper")
     try:
         sets = json.loads(a.get("study", "{}")).get("set", {})

@@ -64,8 +64,8 @@ def assemble(st: Study, out_dir: str, parts, cfg, flat, devices=None, order=None
         "title": st.label, "study_name": st.name, "description": st.description,
         "study": json.dumps(st.config_json(), sort_keys=True), "package": "blfdsc_jax", "package_version": __version__,
         "jax_version": jax.__version__, "numpy_version": np.__version__, "preset": st.preset,
-        "reference": st.reference, "horizon": float(cfg.horizon), "dt_requested": str(st.dt) if cfg.auto else float(st.dt),
-        "dt": "auto" if cfg.auto else float(cfg.step),
+        "reference": st.reference, "horizon": float(cfg.horizon), "scheme": cfg.scheme,
+        "dt_requested": "auto" if cfg.auto else float(cfg.dt), "dt": "auto" if cfg.auto else float(cfg.step),
         "n_steps": int(np.max(data["n_steps"])) if cfg.auto else int(cfg.n_steps), "dtype": cfg.dtype,
         "check_every": int(cfg.block),
         "device": f"{dev.platform}:{getattr(dev, 'device_kind', '')} x{len(devices)}",
@@ -77,6 +77,8 @@ def assemble(st: Study, out_dir: str, parts, cfg, flat, devices=None, order=None
     }
     if cfg.auto:
         ds.attrs["dt_max"] = float(cfg.dt_max)
+    if cfg.stiff:
+        ds.attrs.update(rtol=float(cfg.rtol), atol=float(cfg.atol), sample_dt=float(cfg.sample_dt))
     if write:
         atomic_write(os.path.join(out_dir, "results.nc"), bytes(ds.to_netcdf(engine="scipy", format="NETCDF3_64BIT")))
     return ds

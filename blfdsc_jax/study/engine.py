@@ -59,8 +59,7 @@ class RunReport:
 def plan_study(st: Study) -> Plan:
     """Every check a study must pass before anything is written, including that some cell is valid."""
     check_study(st)
-    cfg = R.make_config(horizon=st.horizon, dt=st.dt, reference=st.reference, dtype=st.dtype,
-                        check_every=st.check_every, dt_max=st.dt_max)
+    cfg = st.sim_config()
     flat = grid_values(st)
     reasons = invalid_reasons(st, flat)
     check_cells(st, flat, reasons)
@@ -86,7 +85,7 @@ def cell_order(st: Study, plan: Plan, out_dir: str) -> np.ndarray:
     ``order.npy`` (resuming reuses it; an unreadable one is recomputed, and every chunk records
     the cells it holds, so a changed order can never mix cells)."""
     n = st.n_cells
-    if not plan.cfg.auto:
+    if not plan.cfg.auto or plan.cfg.stiff:  # the stiff scheme's lanes step on their own
         return np.arange(n)
     path = os.path.join(out_dir, "order.npy")
     try:
@@ -183,7 +182,7 @@ class _Chunks:
         cfg = self.plan.cfg
         units = R.progress_units(cfg)
         lanes = min(self.st.chunk, self.st.n_cells)
-        speed = cells_speed(lanes / units) if cfg.auto else lane_steps_speed(lanes * cfg.n_steps / units)
+        speed = cells_speed(lanes / units) if cfg.auto or cfg.stiff else lane_steps_speed(lanes * cfg.n_steps / units)
         bar = Progress(len(todo) * units, speed, enabled=self.progress and bool(todo), stream=self.stream)
         kill_after = int(os.environ.get("BLFDSC_TEST_KILL_AFTER_CHUNKS", "0"))  # test hook: a real kill -9
         for j, (c, why) in enumerate(todo):

@@ -19,7 +19,7 @@ import numpy as np
 
 from ..model import params as P
 from ..model.references import REFERENCES
-from ..sim.config import DEFAULT_DT_MAX, validate_time
+from ..sim.config import DEFAULT_SAMPLE_DT, STIFF_ATOL, STIFF_RTOL
 from ..sim import rollout as R
 from .views import PlotError, study_plots
 
@@ -30,8 +30,8 @@ BYTES_PER_LANE = 64 * 1024
 MEMORY_BUDGET = 8 * 2 ** 30
 """Largest memory a chunk may plan for (8 GiB): chunk ≤ MEMORY_BUDGET / BYTES_PER_LANE lanes."""
 DEFAULT_CHUNK = 1024
-STUDY_KEYS = ("title", "description", "preset", "reference", "horizon", "dt", "dt_max", "dtype", "chunk", "check_every",
-              "set", "axes", "heatmap")
+STUDY_KEYS = ("title", "description", "preset", "reference", "horizon", "scheme", "dt", "dt_max", "rtol", "atol",
+              "sample_dt", "dtype", "chunk", "check_every", "set", "axes", "heatmap")
 HEATMAP_KEYS = ("x", "y", "at", "reduce", "metrics", "largest", "require")
 FORMAT_VERSION = 2
 """2: chunks carry a checksum and their identity; range axes rounded to their decimal values."""
@@ -60,8 +60,12 @@ class Study:
     preset: str = "paper"
     reference: str = "involute"
     horizon: float = 10.0
-    dt: float | str = 2.5e-5  # or "auto"
-    dt_max: float = DEFAULT_DT_MAX  # dt = "auto" only
+    scheme: str = "rk4"  # or "stiff" (sim.config.SCHEMES)
+    dt: float | str | None = None  # or "auto"; None: the scheme's default (2.5e-5 s for rk4, auto for stiff)
+    dt_max: float | None = None  # dt = "auto" only; None: the scheme's default
+    rtol: float = STIFF_RTOL  # stiff scheme
+    atol: float = STIFF_ATOL
+    sample_dt: float = DEFAULT_SAMPLE_DT
     dtype: str = "float64"
     chunk: int = DEFAULT_CHUNK
     check_every: int = 200
@@ -88,19 +92,29 @@ class Study:
             return self.title
         return (" x ".join(a.name for a in self.axes) + " sweep") if self.axes else self.name
 
+    def sim_config(self):
+        """The :class:`~blfdsc_jax.sim.config.SimConfig` of the study's runs (raises ParameterError)."""
+        return R.make_config(horizon=self.horizon, dt=self.dt, reference=self.reference, dtype=self.dtype,
+                             check_every=self.check_every, dt_max=self.dt_max, scheme=self.scheme, rtol=self.rtol,
+                             atol=self.atol, sample_dt=self.sample_dt)
+
     def config_json(self) -> dict:
-        """Everything that determines the numbers (the resume fingerprint)."""
+        """Everything that determines the numbers (the resume fingerprint): the settings as run,
+        with the scheme's defaults filled in."""
+        cfg = self.sim_config()
         out = {"format": FORMAT_VERSION, "preset": self.preset, "reference": self.reference,
-               "horizon": self.horizon, "dt": self.dt, "dtype": self.dtype, "chunk": self.chunk,
+               "horizon": self.horizon, "scheme": cfg.scheme, "dt": cfg.dt, "dtype": self.dtype, "chunk": self.chunk,
                "check_every": self.check_every, "set": {k: _plain(v) for k, v in self.sets.items()},
                "axes": [a.to_json() for a in self.axes]}
-        if self.dt == "auto":
-            out["dt_max"] = self.dt_max
+        if cfg.auto:
+            out["dt_max"] = cfg.dt_max
+        if cfg.stiff:
+            out.update(rtol=cfg.rtol, atol=cfg.atol, sample_dt=cfg.sample_dt)
         return out
 
     @property
     def dt_text(self) -> str:
-        return f"dt auto <= {self.dt_max:g} s" if self.dt == "auto" else f"dt <= {self.dt:g} s"
+        return self.sim_config().dt_text
 
 
 def _plain(v):
@@ -247,10 +261,13 @@ def study_from_dict(raw: Mapping[str, Any], name: str = "study", where: str = "s
     st.reference = str(raw.get("reference", st.reference))
     if "horizon" in raw:
         st.horizon = _num(f"{where}: horizon", raw["horizon"])
+    if "scheme" in raw:
+        st.scheme = str(raw["scheme"])
     if "dt" in raw:
         st.dt = "auto" if raw["dt"] == "auto" else _num(f"{where}: dt", raw["dt"])
-    if "dt_max" in raw:
-        st.dt_max = _num(f"{where}: dt_max", raw["dt_max"])
+    for key in ("dt_max", "rtol", "atol", "sample_dt"):
+        if key in raw:
+            setattr(st, key, _num(f"{where}: {key}", raw[key]))
     st.dtype = str(raw.get("dtype", st.dtype))
     if "chunk" in raw:
         st.chunk = _int(f"{where}: chunk", raw["chunk"])
@@ -288,7 +305,8 @@ def _int(where, v) -> int:
 
 
 def apply_overrides(st: Study, *, axes: Sequence[Axis] = (), sets: Mapping[str, Any] | None = None,
-                    reference=None, horizon=None, dt=None, chunk=None, dt_max=None, dtype=None) -> Study:
+                    reference=None, horizon=None, dt=None, chunk=None, dt_max=None, dtype=None, scheme=None, rtol=None,
+                    atol=None, sample_dt=None) -> Study:
     """Command-line options override the study file: an --axis replaces (or adds) that axis,
     a --set fixes a parameter (removing a study axis of that name)."""
     sets = dict(sets or {})
@@ -319,6 +337,9 @@ def apply_overrides(st: Study, *, axes: Sequence[Axis] = (), sets: Mapping[str, 
         st.chunk = chunk
     if dtype is not None:
         st.dtype = dtype
+    for key, v in (("scheme", scheme), ("rtol", rtol), ("atol", atol), ("sample_dt", sample_dt)):
+        if v is not None:
+            setattr(st, key, v)
     return st
 
 
@@ -336,7 +357,7 @@ def check_study(st: Study) -> None:
     if st.dtype not in ("float64", "float32"):
         raise StudyError(f"dtype must be float64 or float32, got {st.dtype!r}")
     try:
-        validate_time(st.horizon, st.dt, st.dt_max)
+        st.sim_config()  # the time rules, the scheme and its tolerances
     except P.ParameterError as e:
         raise StudyError(str(e)) from None
     if st.chunk < 1:
