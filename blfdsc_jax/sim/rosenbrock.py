@@ -22,6 +22,24 @@ from .tableaus import RosenbrockTableau
 tree_map = jax.tree_util.tree_map
 
 
+def _comb(terms):
+    """Σ_k coef_k · tree_k over a non-empty list of (Python float or scalar, pytree)."""
+    coefs, trees = zip(*terms)
+
+    def leaf(*xs):
+        acc = coefs[0] * xs[0]
+        for a, x in zip(coefs[1:], xs[1:]):
+            acc = acc + a * x
+        return acc
+
+    return tree_map(leaf, *trees)
+
+
+def _add(base, terms):
+    """base + Σ_k coef_k · tree_k (``terms`` may be empty)."""
+    return tree_map(lambda x, y: x + y, base, _comb(terms)) if terms else base
+
+
 def step(tab: RosenbrockTableau, f, t, y, h, dfdt, solve, f0):
     """One Rosenbrock step from (t, y) with step h:
 
@@ -32,31 +50,25 @@ def step(tab: RosenbrockTableau, f, t, y, h, dfdt, solve, f0):
     ``solve(v)`` = W⁻¹ v for the caller's factored W (same h).  Returns (y_new, err, dense):
     err = y_new − y_embedded, dense = the D_k for :func:`interpolate`.
 
-    Stages 2..s run as a ``fori_loop`` over one traced evaluation of f and one solve (the stage
-    vectors kept as (s,) arrays per leaf): the program holds the vector field and the scalar-form
-    elimination once, not s times (compile time), at the same arithmetic.
+    The stages are unrolled with the tableau's coefficients as constants (zeros skipped): measured
+    35% faster per step than a ``fori_loop`` over the stages (whose dynamic rows and stage buffers
+    cost more than the arithmetic), at ~50% more compile time (11.5 -> 17.9 s, once per machine
+    with the persistent cache).
     """
     s = tab.n_stages
-    dtype = jnp.result_type(h)
-    A, C = jnp.asarray(tab.A, dtype), jnp.asarray(tab.C, dtype)
-    c, d = jnp.asarray(tab.c, dtype), jnp.asarray(tab.d, dtype)
-    u0 = solve(tree_map(lambda fl, ftl: fl + (tab.d[0] * h) * ftl, f0, dfdt))
-    U = tree_map(lambda a: jnp.zeros((s,) + jnp.shape(a), jnp.result_type(a)).at[0].set(a), u0)
-
-    def stage(i, U):
-        yi = tree_map(lambda yl, Ul: yl + jnp.dot(A[i], Ul), y, U)
-        fi = f(t + c[i] * h, yi)
-        rhs = tree_map(lambda fl, Ul, ftl: fl + jnp.dot(C[i], Ul) / h + d[i] * h * ftl, fi, U, dfdt)
-        return tree_map(lambda Ul, ul: Ul.at[i].set(ul), U, solve(rhs))
-
-    U = jax.lax.fori_loop(1, s, stage, U)
-
-    def comb(w):
-        w = jnp.asarray(w, dtype)
-        return tree_map(lambda Ul: jnp.dot(w, Ul), U)
-
-    y_new = tree_map(lambda yl, dl: yl + dl, y, comb(tab.b))
-    return y_new, comb(tab.btilde), tuple(comb(row) for row in tab.H)
+    us = []
+    for i in range(s):
+        if i == 0:
+            fi = f0
+        else:
+            yi = _add(y, [(tab.A[i][j], us[j]) for j in range(i) if tab.A[i][j] != 0.0])
+            fi = f(t + tab.c[i] * h, yi)
+        terms = [(tab.C[i][j] / h, us[j]) for j in range(i) if tab.C[i][j] != 0.0]
+        if tab.d[i] != 0.0:
+            terms.append((tab.d[i] * h, dfdt))
+        us.append(solve(_add(fi, terms)))
+    nonzero = lambda w: [(w[j], us[j]) for j in range(s) if w[j] != 0.0]  # noqa: E731
+    return _add(y, nonzero(tab.b)), _comb(nonzero(tab.btilde)), tuple(_comb(nonzero(row)) for row in tab.H)
 
 
 def interpolate(tab: RosenbrockTableau, dense, y, y_new, theta):

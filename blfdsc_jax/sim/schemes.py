@@ -17,6 +17,17 @@ from .config import Program, SimConfig
 from .devices import mesh
 
 
+def batch_functions(prog: Program):
+    """(init, advance, finalize) of the program on a batch of lanes (leading axis), unjitted."""
+    if prog.scheme == "rk4" and prog.auto:
+        return auto.batch_functions(prog)
+    if prog.scheme != "rk4":
+        return stiff.batch_functions(prog)
+    init, advance, finalize = fixed.lane_functions(prog)
+    return (jax.vmap(init, in_axes=(0, None)), jax.vmap(advance, in_axes=(0, 0, None, None, None)),
+            jax.vmap(finalize, in_axes=(0, 0, None)))
+
+
 @functools.lru_cache(maxsize=32)
 def compiled(prog: Program, devices: tuple | None = None):
     """(init, advance, finalize), jit-compiled and vmapped over lanes; cached per program and devices.
@@ -30,13 +41,7 @@ def compiled(prog: Program, devices: tuple | None = None):
     """
     if isinstance(prog, SimConfig):
         prog = prog.program
-    if prog.scheme == "rk4" and prog.auto:
-        v_init, v_adv, v_fin = auto.batch_functions(prog)
-    else:
-        init, advance, finalize = (fixed if prog.scheme == "rk4" else stiff).lane_functions(prog)
-        v_init = jax.vmap(init, in_axes=(0, None))
-        v_adv = jax.vmap(advance, in_axes=(0, 0, None, None, None))
-        v_fin = jax.vmap(finalize, in_axes=(0, 0, None))
+    v_init, v_adv, v_fin = batch_functions(prog)
     if devices is not None and len(devices) > 1:
         from jax.sharding import PartitionSpec as PS
 

@@ -71,13 +71,39 @@ def _finite(tree):
     return ok
 
 
+class _Frozen:
+    """The reference at one time t₀, evaluated once: its value, and its derivative along a time
+    tangent from a single jvp of the real reference.  The 22 tangents of :func:`derivatives` then
+    carry ∂/∂t through the reference as one multiply each, instead of re-evaluating its
+    trigonometry and nested jvps 22 times (measured: ~15% of a step on the involute)."""
+
+    def __init__(self, ref, t0):
+        one = jnp.ones_like(t0)
+        vals, rates = jax.jvp(ref, (t0,), (one,))
+
+        @jax.custom_jvp
+        def at(s):
+            return vals
+
+        @at.defjvp
+        def _at_jvp(primals, tangents):
+            (ds,) = tangents
+            return vals, jax.tree_util.tree_map(lambda r: r * ds, rates)
+
+        self._at = at
+
+    def __call__(self, t):
+        return self._at(t)
+
+
 def derivatives(p, ref, t, x):
     """f(t, x), J = ∂f/∂x (21 × 21) and ∂f/∂t at one (t, x): one forward pass with 22 tangents."""
     flat, unravel = ravel_pytree(x)
     n = flat.shape[0]
+    frozen = _Frozen(ref, t)
 
     def f(tt, y):
-        return ravel_pytree(closed_loop.vector_field(tt, unravel(y), p, ref))[0]
+        return ravel_pytree(closed_loop.vector_field(tt, unravel(y), p, frozen))[0]
 
     basis_t = jnp.zeros((n + 1,), flat.dtype).at[0].set(1.0)
     basis_x = jnp.concatenate([jnp.zeros((1, n), flat.dtype), jnp.eye(n, dtype=flat.dtype)])
@@ -97,12 +123,11 @@ def elimination_plan(ref, dtype: str) -> linsolve.Plan:
 
 
 def lane_functions(prog: Program):
-    """(init, advance, finalize) of one lane; ``advance`` runs ``block`` attempts per block."""
+    """(init, attempt, finalize) of one lane; :func:`batch_functions` runs the attempts."""
     ref = prog.reference
     dtype = jnp.dtype(prog.dtype)
     tab = TABLEAUS[prog.scheme]
     lu_plan = elimination_plan(ref, prog.dtype)
-    B = prog.block
     adaptive = prog.auto
     order = tab.embedded_order
 
@@ -181,13 +206,6 @@ def lane_functions(prog: Program):
         )
         return Carry(keep(y, x), None, acc, rec, ctl)
 
-    def advance(carry: Carry, p: P.Params, tm: Timing, b_start, b_stop) -> Carry:
-        def block(b, c):
-            c, _ = jax.lax.scan(lambda c, _: (attempt(c, p, tm), None), c, None, length=B, unroll=min(prog.unroll, B))
-            return c
-
-        return jax.lax.fori_loop(b_start, b_stop, block, carry)
-
     def finalize(carry: Carry, p: P.Params, tm: Timing):
         ctl = carry.ctl
         unfinished = carry.acc.alive & (ctl.t < tm.horizon)  # the driver's attempt budget ran out
@@ -200,7 +218,27 @@ def lane_functions(prog: Program):
         out["rk4_excess"] = out["rk4_stiffness_ratio"] = jnp.asarray(jnp.nan, dtype)  # no RK4 here
         return out, carry.rec
 
-    return init, advance, finalize
+    return init, attempt, finalize
+
+
+def batch_functions(prog: Program):
+    """(init, advance, finalize) on a batch of lanes: ``advance`` runs blocks of ``block`` step
+    attempts, each lane on its own, and skips an attempt altogether once every lane of the batch
+    (device shard) is done, so a batch's slowest lane does not make the others compute idle steps."""
+    init, attempt, finalize = lane_functions(prog)
+    v_attempt = jax.vmap(attempt, in_axes=(0, 0, None))
+
+    def advance(carry: Carry, p: P.Params, tm: Timing, b_start, b_stop) -> Carry:
+        def one(c, _):
+            busy = ~jnp.all(finished(c, tm.horizon))  # one number per batch: a real branch
+            return jax.lax.cond(busy, lambda c: v_attempt(c, p, tm), lambda c: c, c), None
+
+        def block(b, c):
+            return jax.lax.scan(one, c, None, length=prog.block, unroll=min(prog.unroll, prog.block))[0]
+
+        return jax.lax.fori_loop(b_start, b_stop, block, carry)
+
+    return jax.vmap(init, in_axes=(0, None)), advance, jax.vmap(finalize, in_axes=(0, 0, None))
 
 
 def finished(carry: Carry, horizon) -> Any:
