@@ -83,9 +83,10 @@ def paper_pair():
 def test_stiff_agrees_with_rk4_state_status_and_metrics(paper_pair):
     s, r = paper_pair
     assert (s["status"] == 0).all() and (r["status"] == 0).all() and s["numerically_resolved"].all()
-    # both integrators are accurate to < 1e-8 m here (test_reference.py): the final states agree
-    np.testing.assert_allclose(s["final_zeta"], r["final_zeta"], atol=1e-8)
-    np.testing.assert_allclose(s["final_eta"], r["final_eta"], atol=1e-8)
+    # RK4 is accurate to ~1e-11 m here, the stiff scheme at its default tolerances (rtol 1e-5,
+    # atol 1e-7) to ~3e-8 m (measured against LSODA at 1e-12, test_reference.py): 1e-7 apart at most
+    np.testing.assert_allclose(s["final_zeta"], r["final_zeta"], atol=1e-7)
+    np.testing.assert_allclose(s["final_eta"], r["final_eta"], atol=1e-7)
     assert (s["n_steps"] < 600).all() and (r["n_steps"] == 80_000).all()
     # sups sampled every 1e-3 s (stiff) vs every 2.5e-5 s (RK4): a sup of a smooth signal differs by
     # <= |s''| (dt/2)^2 / 2, measured on this case below 2e-6 relative for these metrics

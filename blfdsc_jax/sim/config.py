@@ -32,8 +32,10 @@ L-stable Rosenbrock methods of :mod:`blfdsc_jax.sim.tableaus` (adaptive with ``d
 default for them, or a fixed step)."""
 STIFF_ALIAS = "rodas5p"
 """What ``scheme = "stiff"`` means (chosen by measurement: README, "The stiff scheme")."""
-STIFF_RTOL, STIFF_ATOL = 1e-7, 1e-9
-"""Default tolerances of the adaptive stiff scheme (per state component, Hairer's RMS norm)."""
+STIFF_RTOL, STIFF_ATOL = 1e-5, 1e-7
+"""Default tolerances of the adaptive stiff scheme (per state component, Hairer's RMS norm): on the
+paper case over 10 s the final position is within 3e-8 m of scipy LSODA at 1e-12 (713 steps), and
+every smooth sup within 1e-6 relative of RK4 at 2.5e-5 s (measured; README, "The stiff scheme")."""
 STIFF_DT_MAX = 0.05
 """Default largest step of the stiff scheme (s): its error estimate does not see the dense output
 between steps, so steps are capped (README, "The stiff scheme")."""
