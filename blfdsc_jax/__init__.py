@@ -33,10 +33,11 @@ from .sim.rollout import Result, initial_pitch_error, rollout  # noqa: E402
 from .study.spec import Study, StudyError, load_study  # noqa: E402
 from .study.engine import run_study  # noqa: E402
 from .study.dataset import load_results  # noqa: E402
+from .study.frontier import frontier, load_frontier  # noqa: E402
 
 __all__ = [
     "CANONICAL_NAMES", "DEFAULTS", "PRESETS", "Params", "ParameterError", "make_params", "per_axis",
     "REFERENCES", "Reference", "get_reference", "State", "vector_field", "initial_state",
     "STATUS", "Result", "SimConfig", "initial_pitch_error", "rollout", "Study", "StudyError", "load_study",
-    "run_study", "load_results", "__version__",
+    "run_study", "load_results", "frontier", "load_frontier", "__version__",
 ]

@@ -21,7 +21,7 @@ def test_two_host_devices_are_in_use():
     assert D.split_plan(17, 2) == (2, 16)  # 9 per device, padded to 16
     assert D.split_plan(1024, 2) == (2, 512)
     assert D.split_plan(5000, 2) == (2, 3072)  # above 1024 per device: multiples of 1024
-    assert [D.bucket(n) for n in (1, 2, 3, 5, 1024, 1025)] == [1, 2, 4, 8, 1024, 2048]
+    assert [D.bucket(n) for n in (1, 2, 3, 9, 1024, 1025)] == [1, 2, 4, 16, 1024, 2048]
 
 
 def _assert_same(a, b):

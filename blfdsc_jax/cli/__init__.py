@@ -14,10 +14,10 @@ from typing import Sequence
 
 from ..model import params as P
 from ..provenance import __version__
-from . import listing, plot, simulate, sweep
+from . import frontier, listing, plot, simulate, sweep
 from .common import EXIT_USAGE, UsageError, _Parser
 
-COMMANDS = {"simulate": simulate, "sweep": sweep, "plot": plot, "list": listing}
+COMMANDS = {"simulate": simulate, "sweep": sweep, "frontier": frontier, "plot": plot, "list": listing}
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -14,6 +14,14 @@ def add_parser(sub):
     s = sub.add_parser("sweep", help="N-D gain-condition sweep: dataset + heatmaps")
     s.add_argument("study", nargs="?", default=None, metavar="STUDY.toml",
                    help=f"study file (default {DEFAULT_STUDY} when no --axis is given)")
+    study_args(s, "sweep")
+    s.add_argument("--distributed", action="store_true",
+                   help="call jax.distributed.initialize() first: every process of the job runs its share of the "
+                        "chunks into the shared --out (README, Scaling out)")
+
+
+def study_args(s, what: str) -> None:
+    """The options a sweep and a frontier share: the grid, the parameters, the run, the devices."""
     s.add_argument("--out", default=None, metavar="DIR", help="output directory (default out/<study name>)")
     s.add_argument("--axis", action="append", metavar="NAME=SPEC",
                    help="grid axis: a:b:n (n points, ends included), log:a:b:n, or v1,v2,... (sorted ascending; "
@@ -29,13 +37,10 @@ def add_parser(sub):
     s.add_argument("--chunk", default=None, metavar="N", help="lanes per compiled call (default 1024)")
     s.add_argument("--devices", default="auto", metavar="N|auto",
                    help="devices to split each chunk over (default auto: every GPU, or one CPU device per core)")
-    s.add_argument("--distributed", action="store_true",
-                   help="call jax.distributed.initialize() first: every process of the job runs its share of the "
-                        "chunks into the shared --out (README, Scaling out)")
     s.add_argument("--force", action="store_true",
-                   help="replace an output directory holding another study (removes only the files a sweep "
+                   help=f"replace an output directory holding another {what} (removes only the files a {what} "
                         "writes; a directory holding anything else is refused)")
-    s.add_argument("--quiet", action="store_true", help="no progress bar")
+    s.add_argument("--quiet", action="store_true", help="no progress output")
 
 
 def parse_devices(text: str):
@@ -80,7 +85,7 @@ def _check_cpu_count(n: int) -> None:
                          f"host device each: use --devices {cpu_cores()} or auto")
 
 
-def _device_text(n):
+def device_text(n):
     from ..sim.devices import lane_devices
 
     devs = lane_devices(n)
@@ -88,8 +93,9 @@ def _device_text(n):
     return f"{len(devs)} {devs[0].platform} device{'s' if len(devs) > 1 else ''} ({kind})"
 
 
-def build_study(args):
-    """The study of a ``sweep`` command line: the study file (or the default one) with the options applied."""
+def build_study(args, default_study: str | None = DEFAULT_STUDY):
+    """The study of a ``sweep``/``frontier`` command line: the study file (or the default one) with
+    the options applied."""
     from ..study import spec as S
 
     axes = []
@@ -100,10 +106,10 @@ def build_study(args):
         axes.append(S.parse_axis(name.strip(), spec.strip()))
     sets = parse_sets(args.set)
     path = args.study
-    if path is None and not axes:
-        path = DEFAULT_STUDY
+    if path is None and not axes and default_study is not None:
+        path = default_study
         if not os.path.exists(path):
-            raise UsageError(f"no study given and {DEFAULT_STUDY} not found (run from the repository root)")
+            raise UsageError(f"no study given and {default_study} not found (run from the repository root)")
     st = S.load_study(path) if path else S.Study(name="cli")
     if args.preset is not None:
         st.preset = args.preset
@@ -134,7 +140,7 @@ def run(args) -> int:
         if not args.quiet:
             print(f"sweep {st.name}: {st.n_cells} cells ({' x '.join(f'{a.name}[{len(a.values)}]' for a in st.axes) or 'one cell'}), "
                   f"{st.horizon:g} s at {st.dt_text}, {st.dtype}, chunks of {min(st.chunk, st.n_cells)} lanes "
-                  f"on {_device_text(n_devices)} -> {out}",
+                  f"on {device_text(n_devices)} -> {out}",
                   file=sys.stderr, flush=True)
             for a in st.axes:
                 if a.note:

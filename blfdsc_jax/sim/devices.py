@@ -92,12 +92,13 @@ def lane_sharding(devices):
 
 
 MIN_LANES_PER_DEVICE = 8
-"""A second device is used only when each gets at least this many lanes: a step of 1 to 8 lanes
-costs about the same (dispatch-bound: 16.4, 17.5, 18.6 µs per step for 1, 2, 4 lanes, measured on
-the paper case), so splitting a small batch buys nothing and costs a second compilation."""
+"""A second device is used only when each gets at least this many lanes: a step of a few lanes is
+dispatch-bound (17.1, 21.3, 19.4, 24.6 µs per step for 1, 2, 4, 8 lanes, measured on the paper
+case), so splitting a small batch buys little and costs a second compilation."""
 BUCKET_POW2_UP_TO = 1024
 """Lanes per device are padded to a power of two up to this, to a multiple of it above: a few
-program sizes serve every batch (one compilation each, then the persistent cache)."""
+program sizes serve every batch (one compilation each, then the persistent cache).  A single lane
+is not padded: it runs 44% faster per step than 8 lanes (17.1 vs 24.6 µs, paper case, measured)."""
 
 
 def bucket(n: int) -> int:

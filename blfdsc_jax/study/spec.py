@@ -31,8 +31,10 @@ MEMORY_BUDGET = 8 * 2 ** 30
 """Largest memory a chunk may plan for (8 GiB): chunk ≤ MEMORY_BUDGET / BYTES_PER_LANE lanes."""
 DEFAULT_CHUNK = 1024
 STUDY_KEYS = ("title", "description", "preset", "reference", "horizon", "scheme", "dt", "dt_max", "rtol", "atol",
-              "sample_dt", "dtype", "chunk", "check_every", "set", "axes", "heatmap")
+              "sample_dt", "dtype", "chunk", "check_every", "set", "axes", "heatmap", "frontier")
 HEATMAP_KEYS = ("x", "y", "at", "reduce", "metrics", "largest", "require")
+FRONTIER_KEYS = ("along", "range", "outcome", "tol", "scan")
+"""Keys of a study's ``[frontier]`` table (``blfdsc frontier``: :mod:`blfdsc_jax.study.frontier`)."""
 FORMAT_VERSION = 2
 """2: chunks carry a checksum and their identity; range axes rounded to their decimal values."""
 
@@ -72,6 +74,7 @@ class Study:
     sets: dict = field(default_factory=dict)
     axes: list = field(default_factory=list)
     heatmaps: list = field(default_factory=list)
+    frontier: dict = field(default_factory=dict)  # the [frontier] table, for blfdsc frontier
 
     @property
     def shape(self) -> tuple[int, ...]:
@@ -289,6 +292,13 @@ def study_from_dict(raw: Mapping[str, Any], name: str = "study", where: str = "s
             if k not in HEATMAP_KEYS:
                 raise StudyError(f"{where}: unknown heatmap key {k!r}; allowed: {', '.join(HEATMAP_KEYS)}")
     st.heatmaps = [dict(h) for h in hms]
+    fr = raw.get("frontier", {})
+    if not isinstance(fr, Mapping):
+        raise StudyError(f"{where}: [frontier] must be a table of {', '.join(FRONTIER_KEYS)}")
+    for k in fr:
+        if k not in FRONTIER_KEYS:
+            raise StudyError(f"{where}: unknown frontier key {k!r}; allowed: {', '.join(FRONTIER_KEYS)}")
+    st.frontier = dict(fr)
     return st
 
 

@@ -1,0 +1,87 @@
+"""``blfdsc frontier``: for every cell of a grid, where along one parameter the outcome changes."""
+
+from __future__ import annotations
+
+import os
+import sys
+
+from .common import UsageError, parse_number
+from .sweep import build_study, device_text, setup_devices, study_args
+
+
+def add_parser(sub):
+    s = sub.add_parser("frontier", help="where an outcome changes along one parameter, bracketed to a tolerance, "
+                                        "for every cell of the other axes")
+    s.add_argument("study", nargs="?", default=None, metavar="STUDY.toml",
+                   help="study file; its [frontier] table gives along/range/outcome/tol/scan (the options override it)")
+    s.add_argument("--along", default=None, metavar="NAME=LO:HI",
+                   help="the parameter searched and its range, e.g. k_zeta=0.5:4")
+    s.add_argument("--outcome", default=None, metavar="SPEC",
+                   help="what must hold: ok (status ok; default), a boolean metric (blf_held), or a comparison "
+                        "(rms_position_error<0.01); several joined by ',' must all hold")
+    s.add_argument("--tol", default=None, metavar="T",
+                   help="bisect until each bracket is at most T * max(1, |value|) wide (default 1e-3)")
+    s.add_argument("--scan", default=None, metavar="N",
+                   help="values of the coarse scan per cell, ends included (default 9); every change it finds is kept")
+    study_args(s, "frontier")
+
+
+def run(args) -> int:
+    from ..study import frontier as F, spec as S
+
+    n_devices = setup_devices(args)
+    try:
+        st = build_study(args, default_study=None)
+        along = rng = None
+        if args.along is not None:
+            if "=" not in args.along:
+                raise UsageError(f"--along takes NAME=LO:HI, got {args.along!r}")
+            along, rng = (p.strip() for p in args.along.split("=", 1))
+        tol = None if args.tol is None else parse_number("tol", args.tol)
+        scan = None
+        if args.scan is not None:
+            v = parse_number("scan", args.scan)
+            if v != int(v):
+                raise UsageError(f"scan must be an integer >= 2, got {args.scan!r}")
+            scan = int(v)
+        fs = F.spec_from_study(st, along=along, rng=rng, outcome=args.outcome, tol=tol, scan=scan)
+        F.check_frontier(fs)
+        if st.name == "cli":
+            st.name = f"frontier_{fs.along}"
+        out = args.out or os.path.join("out", st.name)
+        say = (lambda msg: None) if args.quiet else (lambda msg: print(msg, file=sys.stderr, flush=True))
+        say(f"frontier of '{fs.outcome}' along {fs.along} in [{fs.lo:g}, {fs.hi:g}] (tol {fs.tol:g}, scan {fs.scan}) "
+            f"over {st.n_cells} cell(s), {st.horizon:g} s at {st.dt_text}, on {device_text(n_devices)} -> {out}")
+        ds = F.run_frontier(fs, out, force=args.force, devices=n_devices, progress=say)
+    except S.StudyError as e:
+        raise UsageError(str(e)) from None
+    except KeyboardInterrupt:
+        print("blfdsc: interrupted; the frontier's state is kept (state.npz): run the same command again to resume",
+              file=sys.stderr)
+        return 130
+    print("\n".join(summary(ds, out)))
+    return 0
+
+
+def summary(ds, out: str) -> list[str]:
+    """Where it was written, how many cells have a resolved boundary, and the boundaries of a small grid."""
+    import numpy as np
+
+    first = ds.isel(crossing=0)
+    res = np.asarray(first["resolved"].values, bool)
+    n_cross = np.asarray(ds["n_crossings"].values)
+    lines = [f"wrote {os.path.join(out, 'frontier.nc')}"
+             + (f" and {os.path.join(out, 'plots', 'frontier.png')}" if 1 <= n_cross.ndim <= 2 else ""),
+             f"cells: {int(res.sum())} of {res.size} with a resolved boundary, {int((n_cross == 0).sum())} without a "
+             f"change in the range, {int((~res & (n_cross > 0)).sum())} unresolved; {int(ds.attrs['rollouts'])} "
+             f"rollouts, {int(ds.attrs['iterations'])} bisection iterations"]
+    if res.size <= 12:
+        along = ds.attrs["along"]
+        for idx in np.ndindex(res.shape):
+            cell = ", ".join(f"{d} = {float(ds[d].values[i]):g}" for d, i in zip(first["resolved"].dims, idx))
+            lo, hi = float(first["frontier_lo"].values[idx]), float(first["frontier_hi"].values[idx])
+            state = ("boundary" if res[idx] else "unresolved") if np.isfinite(lo) else "no change"
+            text = f"{along} in [{lo:.6g}, {hi:.6g}]" if np.isfinite(lo) else ""
+            lines.append(f"  {cell or 'the cell'}: {state} {text}".rstrip()
+                         + (f" (+{int(n_cross[idx]) - 1} more crossings)" if n_cross[idx] > 1 else ""))
+    return lines

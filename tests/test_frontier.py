@@ -1,0 +1,138 @@
+"""Frontiers (study/frontier.py, blfdsc frontier): the bracket logic, the independent reference,
+unresolved brackets, resume, and bad input."""
+
+import os
+
+import numpy as np
+import pytest
+
+import blfdsc_jax as bj
+import reference_impl as ref
+from blfdsc_jax.cli import main
+from blfdsc_jax.sim.config import STATUS
+from blfdsc_jax.study import frontier as F
+
+OK, ESC, UNR, INV = 0, STATUS.index("filter_escaped"), STATUS.index("numerically_unresolved"), STATUS.index("invalid_config")
+
+
+def test_outcome_specs_parse_and_evaluate():
+    names, bools = F.metric_names()
+    assert {"blf_held", "pitch_held", "numerically_resolved"} <= bools and "rms_position_error" in names
+    terms = F.parse_outcome("ok, rms_position_error<0.01,blf_held", names, bools)
+    assert [t.text() for t in terms] == ["ok", "rms_position_error<0.01", "blf_held"]
+    out = {"status": np.array([OK, OK, ESC, UNR, INV]), "rms_position_error": np.array([0.005, 0.02, 0.001, 0.0, 0.0]),
+           "blf_held": np.array([True, True, True, True, True])}
+    holds, known = F.evaluate(terms, out)
+    assert holds.tolist() == [True, False, False, False, False] and known.tolist() == [True, True, True, False, False]
+    for bad, msg in (("rms<0.1", "unknown metric"), ("c", "not 'ok' or a boolean metric"), ("ok<1", "unknown metric"),
+                     ("c<<1", "is not NAME"), ("c<abc", "is not a number"), ("", "outcome must be")):
+        with pytest.raises(bj.StudyError, match=msg):
+            F.parse_outcome(bad, names, bools)
+
+
+def test_brackets_from_a_scan():
+    """Every change between known neighbours is a resolved bracket; unknown points across a change
+    (or at an end) give an unresolved one; invalid points at an end only bound the search."""
+    v = np.arange(6.0)
+    holds = np.array([[1, 1, 0, 0, 1, 1], [1, 0, 0, 0, 0, 0], [1, 1, 1, 1, 1, 1], [0, 0, 0, 0, 0, 0]], bool)
+    status = np.array([[OK] * 6, [OK, UNR, UNR, ESC, ESC, ESC], [OK] * 4 + [UNR] * 2, [INV, INV, ESC, ESC, ESC, INV]])
+    known = (status != UNR) & (status != INV)
+    cell, cross, lo, hi, hlo, slo, shi, res = F.brackets_from_scan(holds & known, known, status, v)
+    got = [(int(c), int(k), float(a), float(b), bool(r)) for c, k, a, b, r in zip(cell, cross, lo, hi, res)]
+    assert got == [(0, 0, 1.0, 2.0, True), (0, 1, 3.0, 4.0, True),  # two crossings in cell 0
+                   (1, 0, 0.0, 3.0, False),  # the change hides behind two unresolved points
+                   (2, 0, 3.0, 5.0, False)]  # unresolved at the end: beyond them is unknown
+    assert hlo.tolist() == [True, False, True, True]  # cell 3 (all ESC, invalid at both ends): nothing
+
+
+@pytest.fixture(scope="module")
+def escape_frontier(tmp_path_factory):
+    """The filter-escape boundary in k_zeta over 2 s at theta0 = 0 (paper gains), stiff scheme."""
+    out = tmp_path_factory.mktemp("frontier") / "kz"
+    code = main(["frontier", "--along", "k_zeta=0.5:4", "--set", "theta0=0", "--horizon", "2", "--scheme", "stiff",
+                 "--scan", "5", "--quiet", "--out", str(out)])
+    assert code == 0
+    return out, bj.load_frontier(str(out))
+
+
+def test_frontier_matches_the_independent_reference(escape_frontier):
+    """The same boundary found by bisection with the NumPy/SciPy reference (LSODA 1e-10, its own
+    escape test |e_f| > 10): the two brackets, each at most 1e-3 * max(1, k) wide, must overlap
+    (the escape detection thresholds differ, |e_f| 14 or a stalled step vs 10, but the blow-up
+    goes from one to the other in far less than 1e-9 s, which moves the boundary by ~1e-9)."""
+    _, ds = escape_frontier
+    ours = ds.isel(crossing=0)
+    lo, hi = float(ours["frontier_lo"]), float(ours["frontier_hi"])
+    assert bool(ours["resolved"]) and int(ds["n_crossings"]) == 1 and hi - lo <= 1e-3 * max(1.0, hi)
+    assert int(ours["outcome_below"]) == 0 and int(ours["status_lo"]) == ESC and int(ours["status_hi"]) == OK
+    r = ref.reference_boundary(dict(ref.PAPER, theta0=0.0), "involute", 2.0, "k_zeta", 0.5, 4.0, tol=1e-3, scan=5,
+                               method="LSODA", rtol=1e-10, atol=1e-10)
+    assert not r["outcome_lo"] and r["outcome_hi"]
+    assert max(lo, r["lo"]) <= min(hi, r["hi"]), (lo, hi, r["lo"], r["hi"])
+
+
+def test_frontier_resumes_from_its_state(escape_frontier, tmp_path):
+    """A finished frontier rerun does no rollout; with frontier.nc gone it is rebuilt from state.npz."""
+    out, ds = escape_frontier
+    os.remove(out / "frontier.nc")
+    code = main(["frontier", "--along", "k_zeta=0.5:4", "--set", "theta0=0", "--horizon", "2", "--scheme", "stiff",
+                 "--scan", "5", "--quiet", "--out", str(out)])
+    assert code == 0
+    rebuilt = bj.load_frontier(str(out))
+    assert rebuilt.attrs["rollouts"] == ds.attrs["rollouts"]
+    for k in ("frontier", "frontier_lo", "frontier_hi", "resolved", "scan_outcome"):
+        np.testing.assert_array_equal(rebuilt[k].values, ds[k].values, err_msg=k)
+
+
+def test_unresolved_runs_never_make_a_boundary(tmp_path, capsys):
+    """RK4 at 1e-4 s is unstable from theta0 ~ 1.1 (the attitude rate K/(I cos^2) dt > 2.785): the
+    change from ok to unresolved is an unresolved bracket, not a frontier."""
+    out = tmp_path / "th"
+    code = main(["frontier", "--along", "theta0=0:1.3", "--horizon", "0.3", "--dt", "1e-4", "--scan", "5", "--quiet",
+                 "--out", str(out)])
+    assert code == 0 and "unresolved" in capsys.readouterr().out
+    ds = bj.load_frontier(str(out)).isel(crossing=0)
+    assert not bool(ds["resolved"]) and int(ds["status_hi"]) == UNR
+    scan = bj.load_frontier(str(out))["scan_status"].values
+    assert scan[0] == OK and scan[-1] == UNR
+
+
+BAD = [
+    (["--along", "k_zeta"], "--along takes NAME=LO:HI"),
+    (["--along", "kz=1:2"], "unknown parameter 'kz'"),
+    (["--along", "k_zeta=2:1"], "need LO < HI"),
+    (["--along", "k_zeta=1:x"], "range must be LO:HI with numbers"),
+    (["--along", "k_zeta=1:2", "--tol", "0"], "tol must be in (0, 1)"),
+    (["--along", "k_zeta=1:2", "--scan", "1"], "scan must be an integer >= 2"),
+    (["--along", "k_zeta=1:2", "--outcome", "rms<1"], "unknown metric 'rms'"),
+    (["--along", "k_zeta=1:2", "--axis", "k_zeta=1:3:3"], "also an axis"),
+    (["--along", "K_eta=1:2"], "one value per axis"),
+    ([], "give the parameter and its range"),
+]
+
+
+@pytest.mark.parametrize("argv,msg", BAD, ids=[m for _, m in BAD])
+def test_bad_frontier_input_one_line_exit_2_nothing_written(tmp_path, capsys, argv, msg):
+    out = tmp_path / "o"
+    code = main(["frontier", *argv, "--horizon", "0.01", "--quiet", "--out", str(out)])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and err[0].startswith("blfdsc: error: ") and msg in err[0], err
+    assert not out.exists()
+
+
+def test_python_api_frontier_equals_the_cli(escape_frontier):
+    """bj.frontier runs the same search from Python (in a temporary directory unless given one)."""
+    _, ds = escape_frontier
+    api = bj.frontier("k_zeta", 0.5, 4.0, sets={"theta0": 0.0}, horizon=2.0, scheme="stiff", scan=5)
+    for k in ("frontier_lo", "frontier_hi", "resolved", "n_crossings"):
+        np.testing.assert_array_equal(api[k].values, ds[k].values, err_msg=k)
+
+
+def test_a_directory_with_other_files_is_refused(tmp_path, capsys):
+    out = tmp_path / "mine"
+    out.mkdir()
+    (out / "notes.txt").write_text("mine")
+    for force in ([], ["--force"]):
+        code = main(["frontier", "--along", "k_zeta=1:2", "--horizon", "0.01", "--quiet", "--out", str(out), *force])
+        assert code == 2 and "notes.txt" in capsys.readouterr().err
+    assert (out / "notes.txt").read_text() == "mine" and sorted(os.listdir(out)) == ["notes.txt"]
