@@ -32,7 +32,7 @@ def test_version(capsys):
 def test_every_option_of_every_command_has_help():
     parser = build_parser()
     commands = _subparsers(parser)
-    assert set(commands) == {"simulate", "sweep", "plot", "list"}
+    assert set(commands) == {"simulate", "sweep", "plot", "frontier", "list"}
     missing = []
     for name, p in [("blfdsc", parser), *commands.items()]:
         for a in p._actions:

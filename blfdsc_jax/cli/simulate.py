@@ -27,6 +27,9 @@ def add_parser(sub):
     s.add_argument("--plot", default=None, metavar="DIR", help="write the Fig. 2 and Fig. 3 PNGs into DIR")
     s.add_argument("--record-every", default=None, metavar="S",
                    help="with --plot: seconds between plotted samples, > 0 and <= horizon (default: horizon/1000)")
+    s.add_argument("--sensitivity", action="append", metavar="NAME",
+                   help="also print d(metric)/d(NAME) of the smooth metrics, by forward-mode jvp through the "
+                        "run (repeatable; K_eta/A_eta move the three axes together; not with --plot)")
 
 
 def run(args) -> int:
@@ -48,6 +51,16 @@ def run(args) -> int:
     values = P.broadcast(P.resolve(sets, preset=args.preset))
     R.validate_single(values, reference=ref)
     record = args.plot is not None
+    sens = ()
+    if args.sensitivity:
+        from ..sim.sensitivity import check_names
+
+        if record:
+            raise UsageError("sensitivity: not with --plot (one traced run computes the derivatives; plot separately)")
+        try:
+            sens = check_names(args.sensitivity)
+        except P.ParameterError as e:
+            raise UsageError(str(e)) from None
     cfg = C.make_config(horizon=horizon, reference=ref, dtype=args.dtype, record=record, record_every=record_every,
                         **steps)
     if not args.json:
@@ -60,8 +73,15 @@ def run(args) -> int:
     units = R.progress_units(cfg)
     speed = sim_time_speed(horizon / units) if cfg.auto or cfg.stiff else lane_steps_speed(cfg.n_steps / units)
     bar = Progress(units, speed, stream=sys.stderr, desc="simulate ", delay=2.0)
-    res = R.rollout(values, preset=None, horizon=horizon, reference=ref, dtype=args.dtype, record=record,
-                    record_every=record_every, progress=lambda done, total: bar.update(done), **steps)
+    if sens:
+        if not args.json:
+            print(f"sensitivities: one traced run per direction ({', '.join(sens)}), compiled once; no progress bar",
+                  file=sys.stderr, flush=True)
+        res = R.rollout(values, preset=None, horizon=horizon, reference=ref, dtype=args.dtype,
+                        sensitivities=sens, **steps)
+    else:
+        res = R.rollout(values, preset=None, horizon=horizon, reference=ref, dtype=args.dtype, record=record,
+                        record_every=record_every, progress=lambda done, total: bar.update(done), **steps)
     bar.close()
     changed = changed_parameters(res.params, args.preset)
     plots = []
@@ -73,10 +93,34 @@ def run(args) -> int:
         plots = figures.simulation_figures(res, sig, args.plot, title=run_label(args.preset, ref, changed),
                                            event=None if event is None else event[1:])
     if args.json:
-        print(json.dumps(result_json(res, changed, args, ref, plots)))
+        out = result_json(res, changed, args, ref, plots)
+        if sens:
+            out["sensitivities"] = sensitivities_json(res, sens)
+        print(json.dumps(out))
     else:
         print(summary_text(res, ref, args.preset, changed, plots))
+        if sens:
+            print(sensitivities_text(res, sens))
     return 0
+
+
+SENSITIVITY_SHOWN = ("final_position_error", "rms_position_error", "barrier_ratio", "max_abs_pitch", "filter_error",
+                     "c", "k_theta_star", "delta_hat")
+"""The metrics whose derivatives the text summary shows (--json has every smooth metric)."""
+
+
+def sensitivities_json(res, names) -> dict:
+    from ..sim.sensitivity import SMOOTH
+
+    return {n: {m: jsonable(res[f"d_{m}_d_{n}"]) for m in SMOOTH if f"d_{m}_d_{n}" in res} for n in names}
+
+
+def sensitivities_text(res, names) -> str:
+    lines = ["sensitivities d(metric)/d(parameter), steps held (forward-mode jvp; --json for every smooth metric)",
+             "  " + f"{'metric':<22}" + "".join(f"{n:>14}" for n in names)]
+    for m in SENSITIVITY_SHOWN:
+        lines.append("  " + f"{m:<22}" + "".join(f"{float(res[f'd_{m}_d_{n}']):>14.4g}" for n in names))
+    return "\n".join(lines)
 
 
 def changed_parameters(values, preset: str) -> dict[str, np.ndarray]:

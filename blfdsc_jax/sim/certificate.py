@@ -30,6 +30,8 @@ def eigvals_lanewise(a):
 
 @eigvals_lanewise.def_vmap
 def _eigvals_lanewise_vmap(axis_size, in_batched, a):
+    if not in_batched[0]:  # e.g. the primal matrix under a vmap over tangent directions
+        return eigvals_lanewise(a), False
     if jax.default_backend() == "cpu":
         return jax.lax.map(eigvals_lanewise, a), True
     return jnp.linalg.eigvals(a), True
@@ -39,10 +41,12 @@ def spectrum(acc: Acc, f, t, x):
     """Eigenvalues of ∂f/∂x at (t, x) and whether they were measured (finite Jacobian, live lane).
 
     A non-finite Jacobian (a dead lane) is replaced by zeros so that the LAPACK call cannot
-    misbehave; the lane's event flags already say what happened.
+    misbehave; the lane's event flags already say what happened.  No derivative flows through the
+    certificate (``stop_gradient``: sensitivities are of the run, not of its check).
     """
-    flat, unravel = ravel_pytree(x)
+    flat, unravel = ravel_pytree(jax.lax.stop_gradient(x))
     jac = jax.jacfwd(lambda y: ravel_pytree(f(t, unravel(y)))[0])(flat)
+    jac = jax.lax.stop_gradient(jac)
     ok = jnp.all(jnp.isfinite(jac)) & acc.alive
     jac = jnp.where(ok, jac, 0.0)
     return eigvals_lanewise(jac), ok

@@ -58,30 +58,39 @@ def observe(t, x, tm, p, ref) -> Obs:
     # Lemma (Section 5): χ = α_ζ m Sech²(e_ζ) ė_ζ − γ_ζ m tanh(e_f), z_ζ = (r_ζ, tanh e_ζ, tanh e_f)
     tanh_e, tanh_f = each(jnp.tanh, tm.e_zeta), each(jnp.tanh, x.e_f)
     chi = g.alpha_zeta * m * each(sech2, tm.e_zeta) * tm.e_zeta_dot - g.gamma_zeta * m * tanh_f
-    z_norm = jnp.sqrt(_sumsq(tm.r_zeta) + _sumsq(tanh_e) + _sumsq(tanh_f))
-    delta_ratio = jnp.where(z_norm >= RATIO_FLOOR, position.norm(chi) / jnp.maximum(z_norm, RATIO_FLOOR), jnp.nan)
+    z_sq = _sumsq(tm.r_zeta) + _sumsq(tanh_e) + _sumsq(tanh_f)
+    z_norm = jnp.where(z_sq > 0, jnp.sqrt(jnp.where(z_sq > 0, z_sq, 1.0)), 0.0)
+    delta_ratio = jnp.where(z_norm >= RATIO_FLOOR, _norm(chi) / jnp.maximum(z_norm, RATIO_FLOOR), jnp.nan)
     # Lemma 1: h = b3(η) − T_d/‖T_d‖, ‖h‖ ≤ α (‖e_η‖ + ‖r_τ‖)
     eta_d_dot, eta_d_ddot = closed_loop.desired_attitude_rates(t, x, p, ref)
     eta_tilde = dsc.filter_error(tm.eta_d, x.eta_c)
     r_tau = dsc.filter_surface(eta_tilde, eta_d_dot - x.eta_c_dot, g.alpha_tau)
     h = vehicle.b3(tm.trig) - tm.T_d / tm.thrust
-    den = position.norm(tm.e_eta) + position.norm(r_tau)
-    alpha_ratio = jnp.where(den >= RATIO_FLOOR, position.norm(h) / jnp.maximum(den, RATIO_FLOOR), jnp.nan)
+    den = _norm(tm.e_eta) + _norm(r_tau)
+    alpha_ratio = jnp.where(den >= RATIO_FLOOR, _norm(h) / jnp.maximum(den, RATIO_FLOOR), jnp.nan)
     return Obs(
         finite=finite,
         T_d=tm.T_d,
         norm_T_d=tm.thrust,
         e_theta=tm.e_eta[1],
         theta=x.eta[1],
-        pos_err=position.norm(tm.e_zeta),
+        pos_err=_norm(tm.e_zeta),
         delta_ratio=delta_ratio,
         alpha_ratio=alpha_ratio,
-        eta_d_dot=position.norm(eta_d_dot),
-        eta_d_ddot=position.norm(eta_d_ddot),
-        filter_err=position.norm(eta_tilde),
+        eta_d_dot=_norm(eta_d_dot),
+        eta_d_ddot=_norm(eta_d_ddot),
+        filter_err=_norm(eta_tilde),
         zdd_d=jnp.abs(tm.zeta_d_ddot[2]),
         e_f_abs=jnp.maximum(jnp.maximum(jnp.abs(x.e_f[0]), jnp.abs(x.e_f[1])), jnp.abs(x.e_f[2])),
     )
+
+
+def _norm(v):
+    """‖v‖ with a finite derivative at v = 0 (η̃(0) = 0 exactly): forward-mode sensitivities of the
+    sups would otherwise be 0 · ∞ = NaN (sim/sensitivity.py)."""
+    s = _sumsq(v)
+    pos = s > 0
+    return jnp.where(pos, jnp.sqrt(jnp.where(pos, s, 1.0)), 0.0)
 
 
 def _sumsq(v):

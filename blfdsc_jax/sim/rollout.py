@@ -161,7 +161,8 @@ def rollout(params: Mapping[str, Any] | P.Params | None = None, *, preset: str |
             dtype="float64", check_every: int = DEFAULT_CHECK_EVERY, record: bool = False,
             unroll: int = 1, devices=None, dt_max: float | None = None, record_every: float | None = None,
             scheme: str = "rk4", rtol: float = STIFF_RTOL, atol: float = STIFF_ATOL,
-            sample_dt: float = DEFAULT_SAMPLE_DT, progress: Callable | None = None) -> Result:
+            sample_dt: float = DEFAULT_SAMPLE_DT, progress: Callable | None = None,
+            sensitivities: tuple = ()) -> Result:
     """Run a batch of closed-loop rollouts and return their per-lane metrics.
 
     ``params`` maps canonical names (see :mod:`blfdsc_jax.model.params`) to scalars or arrays; all
@@ -180,6 +181,10 @@ def rollout(params: Mapping[str, Any] | P.Params | None = None, *, preset: str |
     ``res.trajectory`` (a State of batch + (n, 3) arrays), 1001 samples over the horizon or one
     every ``record_every`` s; :func:`trajectory_signals` derives ζ_d, η_d, e_η, η̃ and T_d from it.
     ``progress(done, total)`` is called as the run advances (:func:`run_flat`).
+
+    ``sensitivities=("k_zeta", "theta0", ...)`` also returns ``d_<metric>_d_<name>`` for the smooth
+    metrics (:data:`blfdsc_jax.sim.sensitivity.SMOOTH`), by forward-mode jvp through the whole run
+    (:mod:`blfdsc_jax.sim.sensitivity`; one device, no progress, no trajectory).
     """
     import time
 
@@ -190,7 +195,14 @@ def rollout(params: Mapping[str, Any] | P.Params | None = None, *, preset: str |
     n = int(np.prod(shape)) if shape else 1
     flat = {k: np.reshape(v, (n,) + ((3,) if k in P.VECTOR_NAMES else ())) for k, v in values.items()}
     t0 = time.perf_counter()
-    out, traj = run_flat(flat, cfg, devices=devices, progress=progress, segment_s=0.5 if progress else 2.0)
+    if sensitivities:
+        from .sensitivity import run_flat_with_sensitivities
+
+        if record:
+            raise P.ParameterError("sensitivities: not with record=True (one traced run computes them)")
+        out, traj = run_flat_with_sensitivities(flat, cfg, sensitivities), None
+    else:
+        out, traj = run_flat(flat, cfg, devices=devices, progress=progress, segment_s=0.5 if progress else 2.0)
     wall = time.perf_counter() - t0
     res = Result({k: np.reshape(a, shape + a.shape[1:]) for k, a in out.items()})
     res.config, res.params, res.batch_shape, res.wall_s = cfg, P.as_input(values), shape, wall

@@ -171,9 +171,12 @@ def lane_functions(prog: Program):
         h = jnp.where(last, T - ctl.t, h)
         h = jnp.where(active, h, tm.dt)  # an idle lane computes a harmless step and keeps nothing
         f0, J, ft = derivatives(p, ref, ctl.t, x)
+        # sensitivities (sensitivity.py) see a W-method with the Jacobian held: the tangent of J
+        # would be second derivatives, and tracing them made the program too large to compile in 9 GB
+        J, ft = jax.lax.stop_gradient((J, ft))
         solve = linsolve.solver(J, 1.0 / (h * tab.gamma), lu_plan)
         y, err, dense = rosenbrock.step(tab, field(p, ref), ctl.t, x, h, ft, solve, f0=f0)
-        en = rosenbrock.error_norm(err, x, y, tm.rtol, tm.atol)
+        en = jax.lax.stop_gradient(rosenbrock.error_norm(err, x, y, tm.rtol, tm.atol))  # steps held
         ok = _finite(y) & jnp.isfinite(en)
         accept = active & ok & ((en <= 1.0) if adaptive else True)
         t1 = jnp.where(last, T, ctl.t + h)
