@@ -308,7 +308,11 @@ def worker_paper(a):
     import blfdsc_jax as bj
 
     ks = np.tile(np.linspace(KZ_RANGE[0], KZ_RANGE[1], 8), max(1, a.B // 8))
-    kw = {"dt": "auto"} if a.dt == "auto" else {"dt": DT}
+    if a.scheme != "rk4":  # the stiff scheme: adaptive at (rtol, atol), or fixed steps of a.dt s
+        kw = {"scheme": a.scheme, "rtol": a.rtol, "atol": a.atol,
+              "dt": "auto" if a.dt in ("auto", "fixed") else float(a.dt)}
+    else:
+        kw = {"dt": "auto"} if a.dt == "auto" else {"dt": DT}
     t0 = time.perf_counter()
     bj.rollout({"k_zeta": ks}, preset="paper", horizon=a.horizon, devices=a.devices, **kw)
     first = time.perf_counter() - t0
@@ -319,11 +323,83 @@ def worker_paper(a):
     meter = m.stop()
     n = int(np.max(r["n_steps"]))
     return {"kind": "paper", "B": len(ks), "devices": a.devices, "dt": a.dt, "horizon": a.horizon,
+            "scheme": a.scheme, **({"rtol": a.rtol, "atol": a.atol} if a.scheme != "rk4" else {}),
+            "n_rejected": int(np.max(r["n_rejected"])) if "n_rejected" in r else 0,
+            "err_max": float(np.max(r["err_max"])) if "err_max" in r else None,
             "first_call_s": first, "run_s": wall, "n_steps": n, "min_dt": float(np.min(r["min_dt"])),
             "lane_steps_per_s": len(ks) * n / wall, "s_per_lane": wall / len(ks),
             "s_per_10s_rollout": wall / len(ks) * (T_FULL / a.horizon),
             "resolved": bool(np.all(r["numerically_resolved"])), "status": np.bincount(r["status"], minlength=6).tolist(),
             "final_zeta": r["final_zeta"][:8].tolist(), "foreign_cpu_frac": meter["foreign_cpu_frac"]}
+
+
+def worker_sensitivity(a):
+    """The cost of a sensitivity direction: bj.rollout with 0, 1 and 3 directions (second calls)."""
+    import numpy as np
+
+    import blfdsc_jax as bj
+
+    ks = np.linspace(KZ_RANGE[0], KZ_RANGE[1], a.B)
+    kw = dict(preset="paper", horizon=a.horizon, dt=DT, devices=1)
+    out = {"kind": "sensitivity", "B": a.B, "horizon": a.horizon, "dt": DT, "rows": []}
+    for names in ((), ("k_zeta",), ("k_zeta", "theta0", "K_eta")):
+        t0 = time.perf_counter()
+        bj.rollout({"k_zeta": ks}, sensitivities=names, **kw)
+        first = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        r = bj.rollout({"k_zeta": ks}, sensitivities=names, **kw)
+        wall = time.perf_counter() - t0
+        out["rows"].append({"directions": list(names), "first_call_s": first, "run_s": wall,
+                            "finite": bool(all(np.all(np.isfinite(r[f"d_final_position_error_d_{n}"])) for n in names))})
+    base = out["rows"][0]["run_s"]
+    for row in out["rows"][1:]:
+        row["x_plain_per_direction"] = row["run_s"] / base / len(row["directions"])
+    return out
+
+
+def cli_command(*args):
+    """The argv that runs the blfdsc command line in a fresh interpreter."""
+    import sys
+
+    return [sys.executable, "-m", "blfdsc_jax.cli", *args]
+
+
+def import_command():
+    """The argv that times the CLI's import alone."""
+    import sys
+
+    return [sys.executable, "-c", "import time; t = time.perf_counter(); import blfdsc_jax.cli, blfdsc_jax.study; "
+            "print(time.perf_counter() - t)"]
+
+
+def worker_plain_sweep(a):
+    """The researcher's throwaway script beside ``blfdsc sweep``: a vmapped RK4 of the same vector
+    field over the same cells, no conditions, no certificate, final states saved with np.save."""
+    t_start = time.perf_counter()
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    model = Model()
+    t_import = time.perf_counter() - t_start
+    p = lane_params(a.B, k_zeta=np.linspace(2.0, 12.0, a.B), theta0=1.2)
+    f = model.bare_rk4()
+    args = (p, jnp.int32(a.steps), jnp.asarray(a.horizon / a.steps, jnp.float64))
+    t0 = time.perf_counter()
+    c = f.lower(*args).compile()
+    t_compile = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    x = jax.block_until_ready(c(*args))
+    t_run = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    import os
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as d:
+        np.save(os.path.join(d, "final.npy"), model.zeta(x))
+    t_write = time.perf_counter() - t0
+    return {"kind": "plain_sweep", "B": a.B, "steps": a.steps, "import_s": t_import, "compile_s": t_compile,
+            "run_s": t_run, "write_s": t_write, "in_process_s": time.perf_counter() - t_start}
 
 
 # --------------------------------------------------------------------------------------------

@@ -39,7 +39,8 @@ from .report import build_report, pct
 from .summary import summarize
 
 WORKERS = {"rollout": project.worker_rollout, "rollout_api": project.worker_rollout_api, "ceiling": worker_ceiling,
-           "paper": project.worker_paper}
+           "paper": project.worker_paper, "sensitivity": project.worker_sensitivity,
+           "plain_sweep": project.worker_plain_sweep}
 
 
 def _guarded(fn):
@@ -50,6 +51,17 @@ def _guarded(fn):
         import traceback
 
         return {"error": repr(e), "traceback": traceback.format_exc()[-3000:]}
+
+
+def schemes_driver(args):
+    """``--section schemes``: the stiff scheme, turnaround and sensitivities (benchmarks/schemes.py)."""
+    from . import schemes
+
+    out_dir = os.path.abspath(args.out or os.path.join(BENCH_DIR, "results"))
+    os.makedirs(out_dir, exist_ok=True)
+    R = {"machine": machine_info(), "versions": versions(), "git": git_info(), "section_wall_s": {},
+         "command": " ".join([os.path.basename(sys.executable)] + sys.argv)}
+    return schemes.driver(args, R, out_dir)
 
 
 def driver(args):
@@ -179,6 +191,11 @@ def main(argv=None, prog=None):
     ap.add_argument("--out", default=None, help="output folder (default benchmarks/results)")
     ap.add_argument("--cores", default=None, help="comma-separated CPU ids to pin to (default: the first two allowed)")
     ap.add_argument("--no-peers", action="store_true", help="skip NumPy / scipy / diffrax peers")
+    ap.add_argument("--section", choices=("all", "schemes"), default="all",
+                    help="all: the RK4 suite (benchmarks.md); schemes: the stiff scheme, turnaround and "
+                         "sensitivities (schemes.md)")
+    ap.add_argument("--resume", action="store_true",
+                    help="--section schemes: reuse the sections an interrupted run of the same revision finished")
     # worker options (internal)
     ap.add_argument("--worker", choices=sorted(WORKERS), help=argparse.SUPPRESS)
     ap.add_argument("--dtype", default="float64", help=argparse.SUPPRESS)
@@ -195,6 +212,9 @@ def main(argv=None, prog=None):
     ap.add_argument("--devices", type=int, default=1, help=argparse.SUPPRESS)
     ap.add_argument("--dt", default="fixed", help=argparse.SUPPRESS)
     ap.add_argument("--horizon", type=float, default=1.0, help=argparse.SUPPRESS)
+    ap.add_argument("--scheme", default="rk4", help=argparse.SUPPRESS)
+    ap.add_argument("--rtol", type=float, default=1e-5, help=argparse.SUPPRESS)
+    ap.add_argument("--atol", type=float, default=1e-7, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     ensure_pinned(parse_cores(args.cores))
     if args.worker:
@@ -202,4 +222,4 @@ def main(argv=None, prog=None):
         res["pkg_fingerprint"] = project.pkg_fingerprint()  # the code this worker imported
         emit(res)
         return 0
-    return driver(args)
+    return schemes_driver(args) if args.section == "schemes" else driver(args)

@@ -55,6 +55,7 @@ def escape_frontier(tmp_path_factory):
     return out, bj.load_frontier(str(out))
 
 
+@pytest.mark.slow  # the reference's bisection: ~35 s of Python LSODA rollouts
 def test_frontier_matches_the_independent_reference(escape_frontier):
     """The same boundary found by bisection with the NumPy/SciPy reference (LSODA 1e-10, its own
     escape test |e_f| > 10): the two brackets, each at most 1e-3 * max(1, k) wide, must overlap

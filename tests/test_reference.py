@@ -43,12 +43,15 @@ def _reference_final(case):
 SCHEMES = {"rk4": dict(dt=2.5e-5), "rk4_auto": dict(dt="auto"), "stiff": dict(scheme="stiff")}
 
 
-@pytest.mark.parametrize("scheme", list(SCHEMES))
-@pytest.mark.parametrize("case", list(CASES))
+SLOW_CASES = ("helix_yaw",)  # another reference: new compiles for every scheme (~65 s in all); -m slow
+
+
+@pytest.mark.parametrize("case,scheme", [pytest.param(c, s, marks=[pytest.mark.slow] if c in SLOW_CASES else [],
+                                                      id=f"{c}-{s}") for c in CASES for s in SCHEMES])
 def test_final_state_matches_independent_reference(case, scheme):
     """RK4 at a fixed step, dt = "auto" (steps up to 2.5e-4 s; its RK4 error on the paper case is
     ~1e-10 m against the fixed step's, measured) and the stiff scheme at its default tolerances
-    (~3e-10 m on the paper case, measured) are held to the same 1e-6."""
+    (~3e-8 m on the paper case, measured) are held to the same 1e-6."""
     params, reference, horizon = CASES[case]
     r = _reference_final(case)
     assert r["success"] and r["status"] == "ok"

@@ -170,3 +170,17 @@ def test_stiff_records_its_dense_output():
     np.testing.assert_allclose(r.t[0], np.arange(11) * 0.01, atol=1e-12)  # exact grid times (dense output)
     np.testing.assert_allclose(r.trajectory.zeta[:, -1], r["final_zeta"], atol=0)
     jax.block_until_ready(jnp.asarray(r.trajectory.eta))
+
+
+@pytest.mark.slow  # a float32 program of its own (~20 s of compile)
+def test_float32_stiff_runs_and_stays_close(paper_pair):
+    """float32 through the stiff scheme: its own compiled program, same statuses, final position
+    within 1e-3 m of float64 over 2 s.  The error norm cannot go below float32's round-off
+    (~1e-7 relative), so rtol 1e-4 / atol 1e-5 (above that floor) rather than the float64
+    defaults; the difference then is the two tolerances' errors (~1e-4 m)."""
+    s, _ = paper_pair
+    r = bj.rollout({"k_zeta": KZ}, preset="paper", horizon=2.0, scheme="stiff", dtype="float32", rtol=1e-4, atol=1e-5)
+    assert r["final_zeta"].dtype == np.float32
+    np.testing.assert_array_equal(r["status"], s["status"])
+    assert r["numerically_resolved"].all()
+    np.testing.assert_allclose(r["final_zeta"], s["final_zeta"], rtol=0, atol=1e-3)

@@ -181,4 +181,7 @@ def summary(ds, st, out: str, report) -> list[str]:
     if report.rejected or report.reused:
         lines.append(f"chunks: {report.computed} computed ({len(report.rejected)} of them recomputed: damaged, "
                      f"unreadable or from other code), {report.reused} reused")
+    if report.seconds:
+        lines.append("time: " + ", ".join(f"{k} {v:.2f} s" for k, v in report.seconds.items())
+                     + " (chunks: the first one computed includes the compile, or its load from the cache)")
     return lines

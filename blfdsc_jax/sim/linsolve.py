@@ -15,8 +15,9 @@ entry is a scalar of the lane (a (B,) vector under ``vmap``), so the batch is th
 contiguous axis of every operation, and nothing calls batched LAPACK on tiny matrices (which
 costs ~2.8× more per step, measured in the issue's prototype).  No pivoting is safe here because
 S is dominated by its diagonal blocks for the dissipative closed loop (σ plus the attitude
-loop's K_η/I and the filter's α_τ/τ₁ terms); :func:`residual` and ``tests/test_linsolve.py``
-check the solve against a dense pivoted LU along trajectories.
+loop's K_η/I and the filter's α_τ/τ₁ terms); :func:`residual` and the tests
+check the solve against a dense pivoted LU along trajectories
+(``tests/test_stiff.py``).
 """
 
 from __future__ import annotations

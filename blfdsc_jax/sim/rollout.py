@@ -201,6 +201,7 @@ def rollout(params: Mapping[str, Any] | P.Params | None = None, *, preset: str |
         if record:
             raise P.ParameterError("sensitivities: not with record=True (one traced run computes them)")
         out, traj = run_flat_with_sensitivities(flat, cfg, sensitivities), None
+        out = mask_invalid(out, invalid_reasons(flat, cfg.reference))
     else:
         out, traj = run_flat(flat, cfg, devices=devices, progress=progress, segment_s=0.5 if progress else 2.0)
     wall = time.perf_counter() - t0
@@ -250,17 +251,31 @@ def initial_pitch_error(params: Mapping[str, Any] | None = None, *, preset: str 
 
 def pitch_error_of(values: Mapping[str, np.ndarray], shape: tuple, reference="involute") -> np.ndarray:
     """:func:`initial_pitch_error` of values already resolved and broadcast to ``shape``."""
+    try:
+        fn = _pitch_error_fn(reference, len(shape))
+    except TypeError:  # an unhashable user reference: compiled for this call only
+        fn = _pitch_error_fn.__wrapped__(reference, len(shape))
+    if len(shape) == 1 and shape[0] > 1:  # lanes padded to a power of two: few shapes, few compiles
+        n = shape[0]
+        idx = np.minimum(np.arange(1 << (n - 1).bit_length()), n - 1)
+        return np.asarray(fn(P.to_params({k: np.asarray(v)[idx] for k, v in values.items()})))[:n]
+    return np.asarray(fn(P.to_params(values)))
+
+
+@functools.lru_cache(maxsize=32)
+def _pitch_error_fn(reference: str, ndim: int):
+    """jit(vmap^ndim(|e_θ(0)|)): one compiled call (cached on disk too), not the op-by-op dispatch of
+    the initial state's trigonometry (measured 2.4 s of a 9 s warm ``blfdsc simulate``)."""
     ref = get_reference(reference)
-    p = P.to_params(values)
 
     def one(p):
         x0 = closed_loop.initial_state(p, ref)
         return jnp.abs(x0.eta_c[1] - x0.eta[1])
 
     fn = one
-    for _ in shape:
+    for _ in range(ndim):
         fn = jax.vmap(fn)
-    return np.asarray(fn(p))
+    return jax.jit(fn)
 
 
 def validate_single(values: Mapping[str, np.ndarray], reference="involute") -> None:
@@ -323,7 +338,9 @@ def mask_invalid(out: dict, reasons: np.ndarray) -> dict:
 
 def trajectory_signals(res: Result) -> dict[str, np.ndarray]:
     """Signals derived from a recorded trajectory: ζ_d, η_d, e_η, η̃ = η_d − η_c and T_d (for
-    Figs. 2-3), each of shape batch + (n, 3), NaN where no sample was taken.
+    Figs. 2-3), each of shape batch + (n, 3), and the terms of Lemma 1's ratio, batch + (n,):
+    ``h_norm`` = ‖b3(η) − T_d/‖T_d‖‖, ``e_eta_norm`` = ‖e_η‖, ``r_tau_norm`` = ‖r_τ‖ (21) with
+    r_τ = η̃̇ + α_τ η̃ (η̇_d exact, by jvp), ``eta_tilde_norm`` = ‖η̃‖; NaN where no sample was taken.
 
     ``res`` must come from :func:`rollout` with ``record=True``.
     """
@@ -336,8 +353,16 @@ def trajectory_signals(res: Result) -> dict[str, np.ndarray]:
     x = State(*(jnp.asarray(a, cfg.dtype) for a in res.trajectory))
 
     def one(p, t, x):
+        from ..model import dsc, vehicle
+
         tm = closed_loop.terms(t, x, p, ref)
-        return dict(zeta_d=tm.zeta_d, eta_d=tm.eta_d, e_eta=tm.e_eta, eta_tilde=tm.eta_d - x.eta_c, T_d=tm.T_d)
+        eta_tilde = dsc.filter_error(tm.eta_d, x.eta_c)
+        eta_d_dot, _ = closed_loop.desired_attitude_rates(t, x, p, ref)
+        r_tau = dsc.filter_surface(eta_tilde, eta_d_dot - x.eta_c_dot, p.gains.alpha_tau)
+        h = vehicle.b3(tm.trig) - tm.T_d / tm.thrust
+        norm = lambda v: jnp.sqrt(jnp.sum(jnp.square(jnp.asarray(v))))  # noqa: E731
+        return dict(zeta_d=tm.zeta_d, eta_d=tm.eta_d, e_eta=tm.e_eta, eta_tilde=eta_tilde, T_d=tm.T_d,
+                    h_norm=norm(h), e_eta_norm=norm(tm.e_eta), r_tau_norm=norm(r_tau), eta_tilde_norm=norm(eta_tilde))
 
     fn = jax.vmap(one, in_axes=(None, 0, 0))  # over samples
     for _ in res.batch_shape:

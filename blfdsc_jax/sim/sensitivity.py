@@ -100,10 +100,10 @@ def run_flat_with_sensitivities(flat, cfg: SimConfig, names, max_blocks: int = 1
     """Metrics of N lanes (flat canonical arrays) and ``d_<metric>_d_<name>`` for every smooth metric.
 
     Runs on one device, without a progress bar (one traced run); the lanes are padded to a bucket
-    like :func:`blfdsc_jax.sim.rollout.run_flat`.
+    like :func:`blfdsc_jax.sim.rollout.run_flat`.  Invalid lanes are not masked here (the caller,
+    :func:`blfdsc_jax.sim.rollout.rollout`, does it as for a plain run).
     """
     from .devices import bucket
-    from .rollout import invalid_reasons, mask_invalid
 
     names = check_names(names)
     n_lanes = len(next(iter(flat.values())))
@@ -119,5 +119,4 @@ def run_flat_with_sensitivities(flat, cfg: SimConfig, names, max_blocks: int = 1
             out = {k: np.asarray(v)[:n_lanes] for k, v in primal.items()}
         for k, v in tangent.items():
             out[f"d_{k}_d_{name}"] = np.asarray(v)[:n_lanes]
-    reasons = invalid_reasons({k: np.asarray(v)[:n_lanes] for k, v in flat.items()}, cfg.reference)
-    return mask_invalid(out, reasons)
+    return out

@@ -54,6 +54,9 @@ class RunReport:
     reused: int = 0
     computed: int = 0
     rejected: list = field(default_factory=list)
+    seconds: dict = field(default_factory=dict)
+    """Wall seconds by phase: plan (checks, grid), chunks (load or compute; the first computed
+    chunk includes the compile or the cache load), write (results.nc), heatmaps."""
 
 
 def plan_study(st: Study) -> Plan:
@@ -121,24 +124,36 @@ def run_study(st: Study, out_dir: str, *, force: bool = False, progress: bool = 
     pc = jax.process_count() if process_count is None else int(process_count)
     if not 0 <= pi < pc:
         raise StudyError(f"process_index must be in [0, {pc}), got {pi}")
+    report = report if report is not None else RunReport()
+    t = time.perf_counter()
     devs = lane_devices(devices)
     plan = plan or plan_study(st)
     fingerprint = claim_out_dir(st, out_dir, force)
     order = cell_order(st, plan, out_dir)
     store = ChunkStore(os.path.join(out_dir, "chunks"), identity(st.dtype, devs[0]), fingerprint)
     os.makedirs(store.dir, exist_ok=True)
-    runner = _Chunks(st, plan, store, order, devs, progress, stream, report if report is not None else RunReport())
+    runner = _Chunks(st, plan, store, order, devs, progress, stream, report)
+    t = _lap(report, "plan", t)
     parts = runner.run([c for c in range(runner.n) if c % pc == pi], announce=True)
     if pc > 1:
         _wait_for_chunks([store.path(c) for c in range(runner.n)], wait_timeout_s, progress, stream)
         parts.update(runner.run([c for c in range(runner.n) if c not in parts]))  # the others': verified too
+    t = _lap(report, "chunks", t)
     ds = assemble(st, out_dir, [parts[c] for c in range(runner.n)], plan.cfg, plan.flat, devs, order,
                   write=pi == 0, identity=store.identity)
+    t = _lap(report, "write", t)
     if heatmaps and pi == 0:
         from . import heatmaps as H  # matplotlib only when drawing
 
         H.study_heatmaps(ds, os.path.join(out_dir, "heatmaps"), st)
+        _lap(report, "heatmaps", t)
     return ds
+
+
+def _lap(report: RunReport, phase: str, t0: float) -> float:
+    now = time.perf_counter()
+    report.seconds[phase] = report.seconds.get(phase, 0.0) + now - t0
+    return now
 
 
 @dataclass
