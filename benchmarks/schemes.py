@@ -220,8 +220,10 @@ def run_section(args, R, out_dir):
     if args.resume and os.path.exists(partial):  # sections of an interrupted run of the same plan
         with open(partial) as fh:
             old = json.load(fh)
-        if old.get("schemes_plan") == json.loads(json.dumps(pl)) and old.get("git", {}).get("rev") == R["git"].get("rev"):
-            done = old
+        if old.get("schemes_plan") == json.loads(json.dumps(pl)):
+            done = {k: v for k, v in old.items() if k not in (args.redo or [])}
+            rev_then = old.get("section_revision", {})
+            R["section_revision"] = {k: rev_then.get(k, _rev(old)) for k in SECTIONS if k in done}
             log(f"  resuming: sections {[k for k in SECTIONS if k in done]} from {partial}")
     jobs = {"stiff": lambda: _stiff_rows(pl, zref), "rk4_auto": lambda: _rk4_auto(pl, zref) if pl["auto"] else None,
             "scipy": lambda: _scipy(model, pl, zref), "diffrax": lambda: _diffrax(model, pl, zref),
@@ -239,8 +241,13 @@ def run_section(args, R, out_dir):
             R["stiff"], R["stiff_1dev"] = val
         else:
             R[key] = val
+        R.setdefault("section_revision", {})[key] = _rev(R)
         write_json(partial, R)
     R["comparison"] = compare(R)
+
+
+def _rev(R) -> str:
+    return (R.get("git", {}).get("head") or "?").split()[0]
 
 
 SECTIONS = ("stiff", "rk4_auto", "scipy", "diffrax", "turnaround", "sensitivity")
@@ -278,7 +285,9 @@ def _f(v, spec=".3g"):
 def report(R) -> str:
     L = ["# The stiff scheme, turnaround and sensitivities (benchmarks/schemes.py)", "",
          f"Command: `{R['command']}`; machine {R['machine']['cpu']}, cores {R['machine']['affinity']}; "
-         f"revision {R['git'].get('rev', '?')}{' (dirty)' if R['git'].get('dirty') else ''}; wall {R['wall_s']:.0f} s.",
+         f"revision {_rev(R)}{' (package sources dirty)' if R['git'].get('dirty_package') else ''}; "
+         f"wall {R['wall_s']:.0f} s"
+         + (f"; sections measured at revisions {R['section_revision']}" if R.get("section_revision") else "") + ".",
          "", "Paper case, float64, metrics and certificate included, ms per 10-s rollout "
          f"(batch {R['schemes_plan']['B']}; scipy: 2 ideal processes on the 2 cores).", "",
          "| method | setting | steps | err (m) | ms per 10-s rollout |", "|---|---|---|---|---|"]

@@ -195,7 +195,11 @@ def main(argv=None, prog=None):
                     help="all: the RK4 suite (benchmarks.md); schemes: the stiff scheme, turnaround and "
                          "sensitivities (schemes.md)")
     ap.add_argument("--resume", action="store_true",
-                    help="--section schemes: reuse the sections an interrupted run of the same revision finished")
+                    help="--section schemes: reuse the sections a previous run of the same plan finished "
+                         "(each section's revision is reported)")
+    ap.add_argument("--redo", action="append", default=None, metavar="SECTION",
+                    help="with --resume: measure this section again (stiff, rk4_auto, scipy, diffrax, turnaround, "
+                         "sensitivity; repeatable)")
     # worker options (internal)
     ap.add_argument("--worker", choices=sorted(WORKERS), help=argparse.SUPPRESS)
     ap.add_argument("--dtype", default="float64", help=argparse.SUPPRESS)

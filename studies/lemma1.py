@@ -18,7 +18,7 @@ import os
 
 import numpy as np
 
-NEAR = 1e-2
+NEAR = 0.2
 """The denominator "nearly vanishes" where it is below NEAR × its median over the run while ‖η̃‖
 stays above it: there ‖h‖ cannot follow it down (h depends on η, not on η̃ alone)."""
 

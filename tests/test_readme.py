@@ -162,5 +162,33 @@ EXAMPLES = sorted(glob.glob(os.path.join(REPO, "studies", "*.toml")))
 
 @pytest.mark.parametrize("path", EXAMPLES, ids=[os.path.basename(p) for p in EXAMPLES])
 def test_example_study_file_runs(path, tmp_path, capsys):
-    code, err = _sweep(path, "0.01", str(tmp_path / "out"), capsys)
+    """Each file as written, over 0.01 s, in chunks of 16 lanes: every file then shares one compiled
+    program per scheme (a program's lane count is part of it) instead of compiling its own."""
+    code = main(["sweep", path, "--horizon", "0.01", "--chunk", "16", "--out", str(tmp_path / "out"), "--quiet"])
+    err = capsys.readouterr().err
     assert code == 0, f"{os.path.relpath(path, REPO)}: {err}"
+
+
+FRONTIERS = [p for p in EXAMPLES if "[frontier]" in open(p).read()]
+SCRIPTS = sorted(glob.glob(os.path.join(REPO, "studies", "*.py")))
+SCRIPT_ARGS = {"tuning.py": ["--scheme", "rk4", "--iterations", "1"]}  # RK4's sensitivity program: 4x cheaper to compile
+
+
+@pytest.mark.parametrize("path", FRONTIERS, ids=[os.path.basename(p) for p in FRONTIERS])
+def test_example_frontier_file_runs(path, tmp_path, capsys):
+    """A study file with a [frontier] table also runs as `blfdsc frontier` (short horizon, coarse scan)."""
+    code = main(["frontier", path, "--horizon", "0.01", "--scan", "3", "--tol", "0.2", "--chunk", "16", "--quiet",
+                 "--out", str(tmp_path / "fr")])
+    assert code == 0, f"{os.path.relpath(path, REPO)}: {capsys.readouterr().err}"
+    assert (tmp_path / "fr" / "frontier.nc").exists()
+
+
+@pytest.mark.parametrize("path", SCRIPTS, ids=[os.path.basename(p) for p in SCRIPTS])
+def test_study_script_runs(path, tmp_path):
+    """Every script in studies/ runs (short horizon, output in a temporary directory)."""
+    args = SCRIPT_ARGS.get(os.path.basename(path), [])
+    proc = subprocess.run([sys.executable, path, "--horizon", "0.05", *args, "--out", str(tmp_path / "o")], cwd=tmp_path,
+                          capture_output=True, text=True, timeout=600,
+                          env=dict(os.environ, PYTHONPATH=REPO + os.pathsep + os.environ.get("PYTHONPATH", "")))
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert os.listdir(tmp_path / "o")

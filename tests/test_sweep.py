@@ -325,3 +325,17 @@ def test_the_readme_study_example_is_a_valid_study():
     st = S.study_from_dict(tomllib.loads(block), name="example")
     plan = E.plan_study(st)
     assert (plan.reasons == "").all() and len(st.heatmaps) == 2
+
+
+def test_a_scheme_of_the_other_family_drops_the_files_step():
+    """--scheme stiff on a study written for RK4 (dt = 2.5e-5) runs the stiff scheme's adaptive steps,
+    not fixed Rosenbrock steps of RK4's size; within a family, or with --dt, the step is kept."""
+    st = S.Study(axes=[], dt=2.5e-5, scheme="rk4")
+    S.apply_overrides(st, scheme="stiff")
+    assert st.dt is None and st.sim_config().auto and st.sim_config().stiff
+    st = S.Study(axes=[], dt=2.5e-5, scheme="rk4")
+    S.apply_overrides(st, scheme="stiff", dt=1e-3)
+    assert st.dt == 1e-3 and not st.sim_config().auto
+    st = S.Study(axes=[], dt=1e-3, scheme="stiff")
+    S.apply_overrides(st, scheme="rodas4")
+    assert st.dt == 1e-3

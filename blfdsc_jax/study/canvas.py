@@ -95,10 +95,20 @@ def set_axis(ax, which: str, name: str, vals):
     return pos, edges
 
 
+def runs(mask) -> list[tuple[int, int]]:
+    """(start, stop) index pairs of the runs of True in a 1-D mask (stop exclusive)."""
+    m = np.concatenate([[False], np.asarray(mask, bool), [False]])
+    d = np.diff(m.astype(np.int8))
+    return list(zip(np.nonzero(d == 1)[0].tolist(), np.nonzero(d == -1)[0].tolist()))
+
+
 def mark_cells(ax, mask, xe, ye, **style):
-    """Draw a rectangle over every cell [j, i] of ``mask`` (edges ``xe``, ``ye``)."""
-    for j, i in zip(*np.nonzero(mask)):
-        ax.add_patch(mpatches.Rectangle((xe[i], ye[j]), xe[i + 1] - xe[i], ye[j + 1] - ye[j], lw=0, **style))
+    """Cover every cell [j, i] of ``mask`` (edges ``xe``, ``ye``): one rectangle per run of
+    neighbouring cells in a row, not one per cell (a 4,096-cell strip drew 4,096 patches per
+    figure: most of a large 1-D sweep's time went into its heatmaps, measured)."""
+    for j, row in enumerate(np.asarray(mask, bool)):
+        for a, b in runs(row):
+            ax.add_patch(mpatches.Rectangle((xe[a], ye[j]), xe[b] - xe[a], ye[j + 1] - ye[j], lw=0, **style))
 
 
 def footer(ds) -> str:

@@ -205,8 +205,8 @@ def _line(ds, view, sl, path, title, kind, level) -> str:
     for name, mask in (("invalid", sl.invalid[0]), ("unresolved", sl.unresolved[0]),
                        ("novalue", ~np.isfinite(v) & ~sl.unresolved[0] & ~sl.invalid[0])):
         patch_style, text = MARKS[name]
-        for i in np.nonzero(mask)[0]:
-            ax.axvspan(xe[i], xe[i + 1], **patch_style)
+        for a, b in canvas.runs(mask):  # one span per run of neighbouring cells
+            ax.axvspan(xe[a], xe[b], **patch_style)
         if mask.any():
             legend.append(mpatches.Patch(**patch_style, label=text))
     for mask, mark, text in ((sl.events[0] & ok, EVENT_MARK, EVENT_LABEL), (sl.partial[0] & ok, PARTIAL_MARK, PARTIAL_LABEL)):

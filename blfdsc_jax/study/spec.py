@@ -318,8 +318,16 @@ def apply_overrides(st: Study, *, axes: Sequence[Axis] = (), sets: Mapping[str, 
                     reference=None, horizon=None, dt=None, chunk=None, dt_max=None, dtype=None, scheme=None, rtol=None,
                     atol=None, sample_dt=None) -> Study:
     """Command-line options override the study file: an --axis replaces (or adds) that axis,
-    a --set fixes a parameter (removing a study axis of that name)."""
+    a --set fixes a parameter (removing a study axis of that name).  A --scheme of the other
+    family (rk4 against the stiff ones) without --dt drops the file's dt and dt_max, which were
+    chosen for the file's scheme: ``blfdsc sweep studies/default.toml --scheme stiff`` is the
+    stiff scheme's adaptive steps, not fixed Rosenbrock steps of RK4's 2.5e-5 s."""
     sets = dict(sets or {})
+    family = lambda name: "rk4" if str(name).strip() == "rk4" else "stiff"  # noqa: E731
+    if scheme is not None and family(scheme) != family(st.scheme) and dt is None:
+        st.dt = None
+        if dt_max is None:
+            st.dt_max = None
     cli_axes = {a.name for a in axes}
     for name in sets:
         if name in cli_axes:
