@@ -60,9 +60,11 @@ def plot(m: dict, s: dict, path: str) -> None:
 
     t = m["t"]
     fig, (a1, a2) = plt.subplots(2, 1, sharex=True, figsize=(9, 6.5), constrained_layout=True)
+    from blfdsc_jax.study.canvas import runs
+
     for ax in (a1, a2):
-        for lo, hi in _runs(m["near"], t):
-            ax.axvspan(lo, hi, color="tab:red", alpha=0.15, lw=0)
+        for a, b in runs(m["near"]):  # sample indices [a, b)
+            ax.axvspan(t[a], t[min(b, len(t) - 1)], color="tab:red", alpha=0.15, lw=0)
     a1.semilogy(t, m["ratio"], lw=0.8, color="k", label=r"$\|h\|/(\|e_\eta\|+\|r_\tau\|)$")
     a1.axhline(s["alpha_hat"], color="tab:red", ls="--", lw=1, label=rf"$\hat\alpha$ = sup = {s['alpha_hat']:.3g}")
     a1.axhline(s["ratio_median"], color="tab:blue", ls=":", lw=1, label=f"median {s['ratio_median']:.3g}")
@@ -77,24 +79,9 @@ def plot(m: dict, s: dict, path: str) -> None:
     a2.set_ylabel("norm")
     a2.legend(loc="upper right", fontsize=8, title=f"shaded: denominator < {NEAR:g} x its median while "
               r"$\|\tilde\eta\|$ > it", title_fontsize=8)
-    tmp = path + f".tmp{os.getpid()}"
-    fig.savefig(tmp, dpi=120, format="png")
-    plt.close(fig)
-    os.replace(tmp, path)
+    from blfdsc_jax.study.figures import save_png
 
-
-def _runs(mask, t):
-    """(start, end) times of the runs of True in mask."""
-    out, start = [], None
-    for i, v in enumerate(mask):
-        if v and start is None:
-            start = t[i]
-        if not v and start is not None:
-            out.append((start, t[i]))
-            start = None
-    if start is not None:
-        out.append((start, t[-1]))
-    return out
+    save_png(fig, path, dpi=120)
 
 
 def main(argv=None) -> int:
@@ -109,10 +96,9 @@ def main(argv=None) -> int:
     s = summary(m)
     os.makedirs(a.out, exist_ok=True)
     plot(m, s, os.path.join(a.out, "lemma1.png"))
-    tmp = os.path.join(a.out, f"lemma1.json.tmp{os.getpid()}")
-    with open(tmp, "w") as fh:
-        json.dump(s, fh, indent=2)
-    os.replace(tmp, os.path.join(a.out, "lemma1.json"))
+    from blfdsc_jax.study.outdir import atomic_write
+
+    atomic_write(os.path.join(a.out, "lemma1.json"), json.dumps(s, indent=2))
     print(json.dumps(s, indent=2))
     return 0
 

@@ -95,10 +95,9 @@ def plot(path, chk, out, title):
     a2.set_ylabel("gain / paper gain")
     a2.legend(fontsize=8)
     fig.suptitle(title, fontsize=9)
-    tmp = os.path.join(out, f"tuning.png.tmp{os.getpid()}")
-    fig.savefig(tmp, dpi=120, format="png")
-    plt.close(fig)
-    os.replace(tmp, os.path.join(out, "tuning.png"))
+    from blfdsc_jax.study.figures import save_png
+
+    save_png(fig, os.path.join(out, "tuning.png"), dpi=120)
 
 
 def main(argv=None) -> int:
@@ -118,10 +117,9 @@ def main(argv=None) -> int:
     chk = check(path, a.horizon)
     os.makedirs(a.out, exist_ok=True)
     res = {"horizon": a.horizon, "scheme": a.scheme, "names": list(NAMES), "path": path, "check": chk}
-    tmp = os.path.join(a.out, f"tuning.json.tmp{os.getpid()}")
-    with open(tmp, "w") as fh:
-        json.dump(res, fh, indent=2)
-    os.replace(tmp, os.path.join(a.out, "tuning.json"))
+    from blfdsc_jax.study.outdir import atomic_write
+
+    atomic_write(os.path.join(a.out, "tuning.json"), json.dumps(res, indent=2))
     plot(path, chk, a.out, f"gradient steps on (k_zeta, A_eta, K_eta) from the paper gains, {a.scheme} search, "
                            f"{a.horizon:g} s; RMS x{1 / chk['improvement']:.3g} (RK4 check)")
     print(json.dumps(chk, indent=2))

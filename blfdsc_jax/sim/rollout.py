@@ -21,7 +21,7 @@ import numpy as np
 from ..model import closed_loop, params as P
 from ..model.closed_loop import State
 from ..model.references import Reference, get_reference
-from . import certificate, fixed, rk4, stiff
+from . import certificate, fixed, metrics, rk4, stiff
 from .carry import field, initial
 from .config import (DEFAULT_CHECK_EVERY, DEFAULT_HORIZON, DEFAULT_SAMPLE_DT, STATUS, STIFF_ATOL, STIFF_RTOL,
                      SimConfig, make_config)
@@ -255,9 +255,11 @@ def pitch_error_of(values: Mapping[str, np.ndarray], shape: tuple, reference="in
         fn = _pitch_error_fn(reference, len(shape))
     except TypeError:  # an unhashable user reference: compiled for this call only
         fn = _pitch_error_fn.__wrapped__(reference, len(shape))
-    if len(shape) == 1 and shape[0] > 1:  # lanes padded to a power of two: few shapes, few compiles
+    if len(shape) == 1 and shape[0] > 1:  # lanes padded like a rollout's: few shapes, few compiles
+        from .devices import bucket
+
         n = shape[0]
-        idx = np.minimum(np.arange(1 << (n - 1).bit_length()), n - 1)
+        idx = np.minimum(np.arange(bucket(n)), n - 1)
         return np.asarray(fn(P.to_params({k: np.asarray(v)[idx] for k, v in values.items()})))[:n]
     return np.asarray(fn(P.to_params(values)))
 
@@ -360,7 +362,7 @@ def trajectory_signals(res: Result) -> dict[str, np.ndarray]:
         eta_d_dot, _ = closed_loop.desired_attitude_rates(t, x, p, ref)
         r_tau = dsc.filter_surface(eta_tilde, eta_d_dot - x.eta_c_dot, p.gains.alpha_tau)
         h = vehicle.b3(tm.trig) - tm.T_d / tm.thrust
-        norm = lambda v: jnp.sqrt(jnp.sum(jnp.square(jnp.asarray(v))))  # noqa: E731
+        norm = metrics._norm  # the norm the streaming α̂ uses
         return dict(zeta_d=tm.zeta_d, eta_d=tm.eta_d, e_eta=tm.e_eta, eta_tilde=eta_tilde, T_d=tm.T_d,
                     h_norm=norm(h), e_eta_norm=norm(tm.e_eta), r_tau_norm=norm(r_tau), eta_tilde_norm=norm(eta_tilde))
 

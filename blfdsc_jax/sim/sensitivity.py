@@ -68,11 +68,9 @@ def compiled_sensitivity(prog: Program):
     compile memory past 8 GB (measured), and the primal is cheap beside the compile."""
     run = whole_run(prog)
 
-    def with_tangent(p, dp, tm, n_blocks):
-        f = lambda p: {k: v for k, v in run(p, tm, n_blocks).items() if k in SMOOTH}  # noqa: E731
-        out = run(p, tm, n_blocks)
-        _, tangent = jax.jvp(f, (p,), (dp,))
-        return out, tangent
+    def with_tangent(p, dp, tm, n_blocks):  # one jvp gives the run and its tangent: the run is traced once
+        out, tangent = jax.jvp(lambda p: run(p, tm, n_blocks), (p,), (dp,))
+        return out, {k: v for k, v in tangent.items() if k in SMOOTH}
 
     return jax.jit(with_tangent)
 
