@@ -92,9 +92,15 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     if not a.horizon > 0:
         ap.error(f"--horizon must be > 0, got {a.horizon}")
+    from blfdsc_jax.study import outdir
+
+    layout = outdir.Layout("lemma1 script", marker="lemma1.marker.json", files=("lemma1.png", "lemma1.json"))
+    try:  # the directory is this script's, or new: it never replaces a file it did not write
+        outdir.claim(a.out, layout, {"config": {"horizon": a.horizon}}, force=True)
+    except outdir.OutDirError as e:
+        ap.exit(2, f"lemma1.py: error: {e}\n")
     m = measure(a.horizon)
     s = summary(m)
-    os.makedirs(a.out, exist_ok=True)
     plot(m, s, os.path.join(a.out, "lemma1.png"))
     from blfdsc_jax.study.outdir import atomic_write
 

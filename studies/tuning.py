@@ -113,9 +113,15 @@ def main(argv=None) -> int:
         ap.error(f"--horizon must be > 0, got {a.horizon}")
     if a.iterations < 1:
         ap.error(f"--iterations must be >= 1, got {a.iterations}")
+    from blfdsc_jax.study import outdir
+
+    layout = outdir.Layout("tuning script", marker="tuning.marker.json", files=("tuning.png", "tuning.json"))
+    try:  # the directory is this script's, or new: it never replaces a file it did not write
+        outdir.claim(a.out, layout, {"config": {"horizon": a.horizon, "scheme": a.scheme, "iterations": a.iterations}}, force=True)
+    except outdir.OutDirError as e:
+        ap.exit(2, f"tuning.py: error: {e}\n")
     path = tune(a.horizon, a.scheme, a.iterations)
     chk = check(path, a.horizon)
-    os.makedirs(a.out, exist_ok=True)
     res = {"horizon": a.horizon, "scheme": a.scheme, "names": list(NAMES), "path": path, "check": chk}
     from blfdsc_jax.study.outdir import atomic_write
 

@@ -192,3 +192,18 @@ def test_study_script_runs(path, tmp_path):
                           env=dict(os.environ, PYTHONPATH=REPO + os.pathsep + os.environ.get("PYTHONPATH", "")))
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert os.listdir(tmp_path / "o")
+
+
+@pytest.mark.parametrize("path", SCRIPTS, ids=[os.path.basename(p) for p in SCRIPTS])
+def test_study_script_never_replaces_a_file_it_did_not_write(path, tmp_path):
+    """--out pointing at a folder of someone else's files: one error line, exit 2, the file untouched."""
+    out = tmp_path / "mine"
+    out.mkdir()
+    name = os.path.basename(path).replace(".py", ".json")  # the very name the script writes
+    (out / name).write_text("my notes")
+    proc = subprocess.run([sys.executable, path, "--horizon", "0.05", "--out", str(out)], cwd=tmp_path,
+                          capture_output=True, text=True, timeout=300,
+                          env=dict(os.environ, PYTHONPATH=REPO + os.pathsep + os.environ.get("PYTHONPATH", "")))
+    err = proc.stderr.strip().splitlines()
+    assert proc.returncode == 2 and len(err) == 1 and "error:" in err[0], proc.stderr[-2000:]
+    assert (out / name).read_text() == "my notes" and sorted(os.listdir(out)) == [name]
