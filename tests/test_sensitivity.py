@@ -112,3 +112,76 @@ def test_stiff_fixed_matches_central_differences():
     res = bj.rollout(sensitivities=NAMES, **kw)
     for name in NAMES:
         _check(res, name, kw, 5e-3, elastic=1e-3)
+
+
+def test_unresolved_lanes_have_no_derivatives():
+    """RK4 at 8x the paper step is unstable on the attitude loop: the certificate says unresolved,
+    and the derivatives of such a run are NaN (not numbers nobody can trust)."""
+    res = bj.rollout(sensitivities=("k_zeta",), **dict(RUN, dt=2e-4))
+    assert not bool(res["numerically_resolved"])
+    assert np.isnan(res["d_final_position_error_d_k_zeta"]) and np.all(np.isnan(res["d_final_eta_d_k_zeta"]))
+
+
+STUDY = """
+horizon = 0.1
+dt = 2.5e-5
+chunk = 1                 # one lane per chunk: the program of the fixture above, compiled once
+sensitivities = ["k_zeta", "theta0"]
+
+[axes]
+k_zeta = "{k},{k2}"
+
+[[heatmap]]
+x = "k_zeta"
+metrics = ["d_rms_position_error_d_k_zeta", "d_final_eta_d_theta0[theta]", "status"]
+"""
+
+
+def test_study_sensitivities_land_in_the_dataset(fixed_step, tmp_path):
+    """A study's ``sensitivities`` put d_<metric>_d_<name> into results.nc, with long names and
+    units, equal to the API's (the same program on the same lanes), and they can be drawn."""
+    from blfdsc_jax.study.dataset import load_results
+
+    k = float(P.resolve({}, preset="paper")["k_zeta"])
+    path = tmp_path / "sens.toml"
+    path.write_text(STUDY.format(k=k, k2=k + 1.0))
+    out = tmp_path / "out"
+    assert main(["sweep", str(path), "--out", str(out), "--quiet"]) == 0
+    ds = load_results(str(out))
+    for name in ("k_zeta", "theta0"):
+        for m in ("final_position_error", "rms_position_error", "c", "final_eta"):
+            v = ds[f"d_{m}_d_{name}"]
+            np.testing.assert_allclose(v.sel(k_zeta=k).values, np.asarray(fixed_step[f"d_{m}_d_{name}"]),
+                                       rtol=1e-12, atol=0, err_msg=f"d_{m}_d_{name}")
+            assert v.attrs["long_name"].startswith("d(") and v.attrs["units"]
+    assert "d_alpha_hat_d_k_zeta" not in ds  # not smooth: never differentiated
+    assert ds["d_final_eta_d_theta0"].dims == ("k_zeta", "angle")
+    assert ds["d_rms_position_error_d_k_zeta"].attrs["units"] == "m / (1/s)"
+    other = bj.rollout({"k_zeta": k + 1.0}, sensitivities=("theta0",), **RUN)
+    np.testing.assert_allclose(ds["d_final_position_error_d_theta0"].sel(k_zeta=k + 1.0).values,
+                               other["d_final_position_error_d_theta0"], rtol=1e-12)
+    assert (out / "heatmaps").is_dir() and any("d_rms_position_error_d_k_zeta" in f.name
+                                              for f in (out / "heatmaps").iterdir())
+
+
+@pytest.mark.parametrize("text, message", [
+    ('sensitivities = ["kzeta"]', "sensitivities: unknown parameter 'kzeta'"),
+    ('sensitivities = ["k_zeta", "k_zeta"]', "sensitivities: a parameter is named twice"),
+    ('sensitivities = 3', "sensitivities: must be a list of parameter names"),
+    ('[[heatmap]]\nx = "k_zeta"\nmetrics = ["d_c_d_k_zeta"]', "needs sensitivities = [\"k_zeta\"]"),
+])
+def test_study_sensitivities_bad_input(tmp_path, capsys, text, message):
+    path = tmp_path / "bad.toml"
+    path.write_text("horizon = 0.1\n" + text.replace("[[heatmap]]", '[axes]\nk_zeta = "4,8"\n[[heatmap]]') + "\n")
+    assert main(["sweep", str(path), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and message in err[0], err
+    assert not (tmp_path / "o").exists()
+
+
+def test_sweep_sensitivity_option_is_checked(tmp_path, capsys):
+    assert main(["sweep", "--axis", "k_zeta=4,8", "--horizon", "0.1", "--sensitivity", "nope",
+                 "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "sensitivity: unknown parameter 'nope'" in err[0], err
+    assert not (tmp_path / "o").exists()

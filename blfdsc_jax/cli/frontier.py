@@ -50,6 +50,8 @@ def run(args) -> int:
             st.name = f"frontier_{fs.along}"
         out = args.out or os.path.join("out", st.name)
         say = (lambda msg: None) if args.quiet else (lambda msg: print(msg, file=sys.stderr, flush=True))
+        if st.sensitivities:
+            say(f"note: the study's sensitivities ({', '.join(st.sensitivities)}) are computed by sweep, not by frontier")
         say(f"frontier of '{fs.outcome}' along {fs.along} in [{fs.lo:g}, {fs.hi:g}] (tol {fs.tol:g}, scan {fs.scan}) "
             f"over {st.n_cells} cell(s), {st.horizon:g} s at {st.dt_text}, on {device_text(n_devices)} -> {out}")
         ds = F.run_frontier(fs, out, force=args.force, devices=n_devices, progress=say)

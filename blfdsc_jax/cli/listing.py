@@ -41,9 +41,15 @@ def params_table() -> dict[str, dict]:
 
 def metrics_table() -> dict[str, dict]:
     """Metric name → meaning and unit (the datasets' long names and units; "" where not a number)."""
+    from ..sim.sensitivity import SMOOTH
     from ..study.dataset import METRIC_INFO
 
-    return {k: {"meaning": m, "unit": u} for k, (m, u) in METRIC_INFO.items()}
+    out = {k: {"meaning": m, "unit": u} for k, (m, u) in METRIC_INFO.items()}
+    out["d_<metric>_d_<name>"] = {
+        "meaning": "sensitivity d(metric)/d(parameter NAME), steps held (rollout(sensitivities=...), simulate "
+                   "--sensitivity, a study's sensitivities), for the smooth metrics: " + ", ".join(SMOOTH),
+        "unit": "the metric's unit / the parameter's"}
+    return out
 
 
 def references_table() -> dict[str, dict]:

@@ -15,6 +15,9 @@ def add_parser(sub):
     s.add_argument("study", nargs="?", default=None, metavar="STUDY.toml",
                    help=f"study file (default {DEFAULT_STUDY} when no --axis is given)")
     study_args(s, "sweep")
+    s.add_argument("--sensitivity", action="append", metavar="NAME",
+                   help="also compute d(metric)/d(NAME) of every smooth metric into the dataset as d_<metric>_d_<NAME> "
+                        "(repeatable; replaces the study's sensitivities; one device, README Sensitivities)")
     s.add_argument("--distributed", action="store_true",
                    help="call jax.distributed.initialize() first: every process of the job runs its share of the "
                         "chunks into the shared --out (README, Scaling out)")
@@ -125,7 +128,7 @@ def build_study(args, default_study: str | None = DEFAULT_STUDY):
             raise UsageError(f"chunk must be a positive integer, got {args.chunk!r}")
         chunk = int(c)
     return S.apply_overrides(st, axes=axes, sets=sets, reference=args.reference, horizon=horizon, chunk=chunk,
-                             dtype=args.dtype, **step_options(args))
+                             dtype=args.dtype, sensitivities=getattr(args, "sensitivity", None), **step_options(args))
 
 
 def run(args) -> int:

@@ -98,8 +98,9 @@ def run_flat_with_sensitivities(flat, cfg: SimConfig, names, max_blocks: int = 1
     """Metrics of N lanes (flat canonical arrays) and ``d_<metric>_d_<name>`` for every smooth metric.
 
     Runs on one device, without a progress bar (one traced run); the lanes are padded to a bucket
-    like :func:`blfdsc_jax.sim.rollout.run_flat`.  Invalid lanes are not masked here (the caller,
-    :func:`blfdsc_jax.sim.rollout.rollout`, does it as for a plain run).
+    like :func:`blfdsc_jax.sim.rollout.run_flat`.  The derivatives of a numerically unresolved lane
+    are NaN (its metrics say what it is); invalid lanes are not masked here (the callers,
+    :func:`blfdsc_jax.sim.rollout.rollout` and the sweep engine, do it as for a plain run).
     """
     from .devices import bucket
 
@@ -117,4 +118,8 @@ def run_flat_with_sensitivities(flat, cfg: SimConfig, names, max_blocks: int = 1
             out = {k: np.asarray(v)[:n_lanes] for k, v in primal.items()}
         for k, v in tangent.items():
             out[f"d_{k}_d_{name}"] = np.asarray(v)[:n_lanes]
+    unresolved = ~np.asarray(out["numerically_resolved"], bool)  # the derivative of a run nobody can trust
+    for k in out:
+        if k.startswith("d_") and unresolved.any():
+            out[k] = np.where(unresolved.reshape((-1,) + (1,) * (out[k].ndim - 1)), np.nan, out[k])
     return out

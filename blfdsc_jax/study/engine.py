@@ -219,12 +219,22 @@ class _Chunks:
         return out
 
     def compute(self, c: int, progress) -> dict:
-        """Run chunk ``c`` (padded to the chunk's lane count with copies of its first cell) and save it."""
+        """Run chunk ``c`` (padded to the chunk's lane count with copies of its first cell) and save it.
+        A study with ``sensitivities`` runs its chunks through the sensitivity program (the metrics and
+        ``d_<metric>_d_<name>`` from one jvp per direction, on one device, progress per chunk)."""
         cells = self.cells(c)
         lanes = min(self.st.chunk, self.st.n_cells)
         idx = np.concatenate([cells, np.full(lanes - len(cells), cells[0])])
-        out, _ = R.run_flat({k: v[idx] for k, v in self.plan.flat.items()}, self.plan.cfg, progress=progress,
-                            devices=self.devs)
+        flat = {k: v[idx] for k, v in self.plan.flat.items()}
+        if self.st.sensitivities:  # one traced run per direction, on one device (sim.sensitivity)
+            from ..sim.sensitivity import run_flat_with_sensitivities
+
+            out = R.mask_invalid(run_flat_with_sensitivities(flat, self.plan.cfg, self.st.sensitivities),
+                                 R.invalid_reasons(flat, self.plan.cfg.reference))
+            units = R.progress_units(self.plan.cfg)
+            progress(units, units)
+        else:
+            out, _ = R.run_flat(flat, self.plan.cfg, progress=progress, devices=self.devs)
         arrays = {k: v[: len(cells)] for k, v in out.items()}
         self.store.save(c, cells, arrays)
         return arrays

@@ -132,8 +132,14 @@ def parse_range(text, where: str = "along") -> tuple[float, float]:
 
 def spec_from_study(st: Study, along: str | None = None, rng: str | None = None, outcome: str | None = None,
                     tol: float | None = None, scan: int | None = None) -> FrontierSpec:
-    """A frontier from a study's ``[frontier]`` table, each part overridden by the argument if given."""
+    """A frontier from a study's ``[frontier]`` table, each part overridden by the argument if given.
+    A study's ``sensitivities`` are not computed by a frontier (it bisects on outcomes; run ``sweep``
+    for the derivatives): they are dropped here, and the command line says so."""
     table = dict(st.frontier)
+    if st.sensitivities:
+        import dataclasses
+
+        st = dataclasses.replace(st, sensitivities=())
     along = along if along is not None else table.get("along")
     rng = rng if rng is not None else table.get("range")
     if along is None or rng is None:

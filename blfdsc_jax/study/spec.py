@@ -21,6 +21,7 @@ from ..model import params as P
 from ..model.references import REFERENCES
 from ..sim.config import DEFAULT_SAMPLE_DT, STIFF_ATOL, STIFF_RTOL
 from ..sim import rollout as R
+from . import variables as V
 from .views import PlotError, study_plots
 
 MAX_CHUNKS = 10_000
@@ -31,7 +32,7 @@ MEMORY_BUDGET = 8 * 2 ** 30
 """Largest memory a chunk may plan for (8 GiB): chunk ≤ MEMORY_BUDGET / BYTES_PER_LANE lanes."""
 DEFAULT_CHUNK = 1024
 STUDY_KEYS = ("title", "description", "preset", "reference", "horizon", "scheme", "dt", "dt_max", "rtol", "atol",
-              "sample_dt", "dtype", "chunk", "check_every", "set", "axes", "heatmap", "frontier")
+              "sample_dt", "dtype", "chunk", "check_every", "sensitivities", "set", "axes", "heatmap", "frontier")
 HEATMAP_KEYS = ("x", "y", "at", "reduce", "metrics", "largest", "require")
 FRONTIER_KEYS = ("along", "range", "outcome", "tol", "scan")
 """Keys of a study's ``[frontier]`` table (``blfdsc frontier``: :mod:`blfdsc_jax.study.frontier`)."""
@@ -75,6 +76,7 @@ class Study:
     axes: list = field(default_factory=list)
     heatmaps: list = field(default_factory=list)
     frontier: dict = field(default_factory=dict)  # the [frontier] table, for blfdsc frontier
+    sensitivities: tuple = ()  # parameter names: d_<metric>_d_<name> in the dataset (sim.sensitivity)
 
     @property
     def shape(self) -> tuple[int, ...]:
@@ -113,6 +115,8 @@ class Study:
             out["dt_max"] = cfg.dt_max
         if cfg.stiff:
             out.update(rtol=cfg.rtol, atol=cfg.atol, sample_dt=cfg.sample_dt)
+        if self.sensitivities:  # only when asked: the fingerprints of existing sweeps stay as they were
+            out["sensitivities"] = list(self.sensitivities)
         return out
 
     @property
@@ -276,6 +280,8 @@ def study_from_dict(raw: Mapping[str, Any], name: str = "study", where: str = "s
         st.chunk = _int(f"{where}: chunk", raw["chunk"])
     if "check_every" in raw:
         st.check_every = _int(f"{where}: check_every", raw["check_every"])
+    if "sensitivities" in raw:
+        st.sensitivities = parse_sensitivities(f"{where}: sensitivities", raw["sensitivities"])
     sets = raw.get("set", {})
     if not isinstance(sets, Mapping):
         raise StudyError(f"{where}: [set] must be a table of NAME = VALUE")
@@ -302,6 +308,19 @@ def study_from_dict(raw: Mapping[str, Any], name: str = "study", where: str = "s
     return st
 
 
+def parse_sensitivities(where: str, v: Any) -> tuple:
+    """A study's ``sensitivities``: a list of canonical parameter names (or one name), each once."""
+    from ..sim.sensitivity import check_names
+
+    items = [v] if isinstance(v, str) else v
+    if not isinstance(items, (list, tuple)) or not all(isinstance(n, str) for n in items):
+        raise StudyError(f"{where}: must be a list of parameter names, got {v!r}")
+    try:
+        return check_names(tuple(n.strip() for n in items))
+    except P.ParameterError as e:
+        raise StudyError(f"{where}: {str(e).removeprefix('sensitivity: ')}") from None
+
+
 def _int(where, v) -> int:
     if isinstance(v, bool):
         raise StudyError(f"{where} must be a positive integer, got {v!r}")
@@ -316,7 +335,7 @@ def _int(where, v) -> int:
 
 def apply_overrides(st: Study, *, axes: Sequence[Axis] = (), sets: Mapping[str, Any] | None = None,
                     reference=None, horizon=None, dt=None, chunk=None, dt_max=None, dtype=None, scheme=None, rtol=None,
-                    atol=None, sample_dt=None) -> Study:
+                    atol=None, sample_dt=None, sensitivities=None) -> Study:
     """Command-line options override the study file: an --axis replaces (or adds) that axis,
     a --set fixes a parameter (removing a study axis of that name).  A --scheme of the other
     family (rk4 against the stiff ones) without --dt drops the file's dt and dt_max, which were
@@ -358,6 +377,8 @@ def apply_overrides(st: Study, *, axes: Sequence[Axis] = (), sets: Mapping[str, 
     for key, v in (("scheme", scheme), ("rtol", rtol), ("atol", atol), ("sample_dt", sample_dt)):
         if v is not None:
             setattr(st, key, v)
+    if sensitivities is not None:
+        st.sensitivities = parse_sensitivities("sensitivity", list(sensitivities))
     return st
 
 
@@ -389,8 +410,18 @@ def check_study(st: Study) -> None:
                          f"at most {MAX_CHUNKS} are allowed: raise --chunk or coarsen the grid")
     if st.heatmaps and not st.axes:
         raise StudyError("heatmap: the study has no [axes] to draw")
+    def kind_of(name):  # a derivative is a variable of the results only when the study asks for it
+        parts = V.derivative_parts(name)
+        return None if parts and parts[1] not in st.sensitivities else V.kind(name)
+
+    for h in st.heatmaps:
+        for m in h.get("metrics", ()) if isinstance(h.get("metrics", ()), (list, tuple)) else ():
+            parts = V.derivative_parts(str(m).split("[")[0].strip())
+            if parts and parts[1] not in st.sensitivities:
+                raise StudyError(f"heatmap metrics: {m!r} needs sensitivities = [\"{parts[1]}\"] in the study "
+                                 f"(or --sensitivity {parts[1]})")
     try:
-        study_plots(st.heatmaps, st.axis_values)
+        study_plots(st.heatmaps, st.axis_values, kind_of)
     except PlotError as e:
         raise StudyError(str(e)) from None
     try:

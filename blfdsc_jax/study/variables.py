@@ -91,13 +91,46 @@ the failures, the pitch reaching the Euler singularity is worst, a broken barrie
 guarantee lost) next, then the filter (11) escaping."""
 
 
+def derivative_parts(name: str) -> tuple[str, str] | None:
+    """(metric, parameter) of a sensitivity variable ``d_<metric>_d_<parameter>`` (a metric of
+    :data:`blfdsc_jax.sim.sensitivity.SMOOTH`, a canonical parameter), else None."""
+    from ..sim.sensitivity import SMOOTH  # the metrics that have derivatives
+
+    if not name.startswith("d_"):
+        return None
+    for metric in SMOOTH:
+        head = f"d_{metric}_d_"
+        if name.startswith(head) and name[len(head):] in P.CANONICAL_NAMES:
+            return metric, name[len(head):]
+    return None
+
+
 def vector_dim(name: str) -> str:
-    """The component dimension of a vector variable."""
+    """The component dimension of a vector variable (or of its derivative)."""
+    parts = derivative_parts(name)
+    name = parts[0] if parts else name
     return "angle" if name[len("final_"):] in ("eta", "eta_dot", "eta_c", "eta_c_dot") else "xyz"
+
+
+def derivative_attributes(metric: str, param: str) -> tuple[str, str]:
+    """(long_name, units) of d(metric)/d(param): the metric's over the parameter's."""
+    long_name, units = (NUMBERS | VECTORS)[metric]
+    symbol, _, p_units = P.INFO[param]
+    p_units = p_units or "1"
+    if units == p_units:
+        du = "1"
+    elif p_units == "1":
+        du = units
+    else:
+        du = f"{units} / ({p_units})" if " " in p_units or "/" in p_units else f"{units}/{p_units}"
+    return f"d({long_name}) / d({symbol}), steps held (forward-mode sensitivity)", du
 
 
 def kind(name: str) -> str | None:
     """'number', 'bool', 'flag', 'text', 'vector', or None for a name the catalogue does not know."""
+    parts = derivative_parts(name)
+    if parts:
+        return "vector" if parts[0] in VECTORS else "number"
     for k, table in (("number", NUMBERS), ("bool", BOOLEANS), ("flag", FLAGS), ("text", TEXTS), ("vector", VECTORS)):
         if name in table:
             return k
@@ -113,6 +146,8 @@ def attributes(name: str) -> dict:
         return {"long_name": f"{symbol}, {meaning}", "units": units}
     if name in NUMBERS or name in VECTORS:
         return dict(zip(("long_name", "units"), (NUMBERS | VECTORS)[name]))
+    if derivative_parts(name):
+        return dict(zip(("long_name", "units"), derivative_attributes(*derivative_parts(name))))
     if name in BOOLEANS:
         return {"long_name": BOOLEANS[name]}
     if name in FLAGS:
