@@ -172,6 +172,25 @@ def test_stiff_records_its_dense_output():
     jax.block_until_ready(jnp.asarray(r.trajectory.eta))
 
 
+def test_steps_covering_many_samples_fold_them_all():
+    """Loose tolerances make the steps long (1 s in < 100 steps: many cover more grid points than
+    the SAMPLE_SLOTS of one sampling pass).  Sampling every 1 ms or every 50 ms changes nothing of
+    the steps (the same final state, bit for bit), the trajectory recorded at t = 0.1 k is the same
+    dense output either way (round-off of the grid times only), and the 1-ms sups bound the 50-ms
+    ones (a superset of the instants): no pass skips or repeats a grid point."""
+    kw = dict(horizon=1.0, scheme="stiff", rtol=1e-2, atol=1e-2, record=True, record_every=0.1)  # the program above
+    fine = bj.rollout({"k_zeta": KZ}, sample_dt=1e-3, **kw)
+    coarse = bj.rollout({"k_zeta": KZ}, sample_dt=0.05, **kw)
+    assert (fine["n_steps"] < 1.0 / (2 * stiff.SAMPLE_SLOTS * 1e-3)).all()  # steps average > 2 passes
+    np.testing.assert_array_equal(fine["n_steps"], coarse["n_steps"])
+    np.testing.assert_array_equal(fine["final_zeta"], coarse["final_zeta"])
+    np.testing.assert_allclose(fine.t, coarse.t, atol=1e-15)
+    np.testing.assert_allclose(fine.trajectory.eta, coarse.trajectory.eta, rtol=0, atol=1e-12)
+    for k in ("c", "max_abs_pitch", "max_abs_e_theta", "filter_error", "eps1"):
+        assert (fine[k] >= coarse[k] - 1e-12).all(), k
+    assert (fine["L_z"] <= coarse["L_z"] + 1e-12).all()
+
+
 @pytest.mark.slow  # a float32 program of its own (~20 s of compile)
 def test_float32_stiff_runs_and_stays_close(paper_pair):
     """float32 through the stiff scheme: its own compiled program, same statuses, final position

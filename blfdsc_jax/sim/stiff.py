@@ -43,6 +43,14 @@ H_FLOOR = 1e-10
 """A step below this fraction of the horizon means the lane cannot be resolved (``stalled``)."""
 H_START = 1e-4
 """First step tried by the adaptive controller (s; at most dt_max): it grows ×6 per step at most."""
+SAMPLE_SLOTS = 8
+"""Metric grid points sampled together from one step's dense output, in one vectorised pass (a
+step covering more loops over further passes).  Measured on the paper case (512 lanes, 10 s, rtol
+1e-6, one device): 35 ms per rollout sampling one point per while-loop iteration, 16-17 ms with 8
+slots (4 slots: about the same; the vmapped lanes all run as many passes as the lane with the
+most samples needs, so the passes, not the evaluations, were the cost).  Capping the step at
+7·sample_dt so that one pass always suffices was 13-15 ms at sample_dt 1e-3 but 2.3× slower at
+1e-4, and it would make the steps depend on the sampling: not done."""
 ERR_TOL = 1.0 + 1e-9
 """An accepted step's error norm may exceed 1 by round-off only (the certificate of a fixed step)."""
 
@@ -144,8 +152,12 @@ def lane_functions(prog: Program):
         return Carry(x0, None, acc, rec, ctl)
 
     def sample(x0, y, dense, t, h, t1, accept, acc, rec, j, p, tm: Timing):
-        """Fold the grid samples in (t, t1] into the metrics, from an accepted step's dense output."""
+        """Fold the grid samples in (t, t1] into the metrics, from an accepted step's dense output:
+        :data:`SAMPLE_SLOTS` grid points at a time, their states and observations computed together
+        (one vectorised evaluation of the hierarchy), then folded in time order; a step that covers
+        more grid points (a fixed step longer than the slots) loops over further slots."""
         observe = f_obs(p, ref)
+        slots = jnp.arange(SAMPLE_SLOTS, dtype=jnp.int32)
 
         def cond(c):
             j, acc, _ = c
@@ -153,12 +165,24 @@ def lane_functions(prog: Program):
 
         def body(c):
             j, acc, rec = c
-            tj = grid(j, tm)
-            xs = rosenbrock.interpolate(tab, dense, x0, y, (tj - t) / h)
-            _, obs = observe(tj, xs)
-            acc = metrics.update(acc, obs, xs, tj, 0.75 * tm.horizon, p.gains.k_theta)
-            rec = record.take(rec, tj, xs, tm.record_every, tm.horizon, acc.alive)
-            return j + 1, acc, rec
+            js = j + slots
+            tjs = grid(js, tm)
+            due = (js <= tm.n_samples) & (tjs <= t1)  # a prefix of the slots: the grid is increasing
+            xs = jax.vmap(lambda tj: rosenbrock.interpolate(tab, dense, x0, y, (tj - t) / h))(tjs)
+            obs = jax.vmap(lambda tj, xj: observe(tj, xj)[1])(tjs, xs)
+
+            def fold(c, k):
+                acc, rec = c
+                take = due[k] & acc.alive  # stop at the first event, as one sample at a time would
+                xk = jax.tree_util.tree_map(lambda a: a[k], xs)
+                ok = jax.tree_util.tree_map(lambda a: a[k], obs)
+                new = metrics.update(acc, ok, xk, tjs[k], 0.75 * tm.horizon, p.gains.k_theta)
+                acc = jax.tree_util.tree_map(lambda a, b: jnp.where(take, a, b), new, acc)
+                rec = record.take(rec, tjs[k], xk, tm.record_every, tm.horizon, take & acc.alive)
+                return (acc, rec), take
+
+            (acc, rec), took = jax.lax.scan(fold, (acc, rec), slots)
+            return j + jnp.sum(took, dtype=jnp.int32), acc, rec
 
         return jax.lax.while_loop(cond, body, (j, acc, rec))
 
