@@ -17,7 +17,9 @@ Each lane steps on its own (its result does not depend on its batch-mates beyond
   step is taken, and its error norm is still measured;
 * the metrics are sampled on the grid t_j = min(j · sample_dt, horizon), whatever the steps: the
   samples inside an accepted step are taken from its dense output (order 3 or 4), so the sups,
-  infs, the RMS error and the event times do not depend on where large steps fall;
+  infs, the RMS error and the event times do not depend on where large steps fall; they are
+  evaluated :data:`SAMPLE_SLOTS` at a time (one vectorised pass) and folded in time order, and
+  they never change the steps;
 * the certificate: every accepted step within tolerance (``err_max`` ≤ 1, which a fixed step may
   fail), the step never below its floor (``stalled``), no non-finite state accepted; a lane that
   needs a step below the floor is ``numerically_unresolved``, unless its filter (11) is escaping
