@@ -107,9 +107,12 @@ def test_stiff_fixed_matches_central_differences():
     consistent but lower-order discretisation of the variational equation, so at 0.5 ms steps it
     meets the difference to ~3e-4 of each derivative's scale (measured at 5 ms steps), not to
     round-off: 5e-3 asked, with a floor of 1e-3 of the metric in elasticity units for derivatives
-    far smaller than the others (d filter_error / d K_eta: 3e-7 rad per N m s, off by 4%)."""
-    kw = dict(RUN, scheme="stiff", dt=5e-4)
+    far smaller than the others (d filter_error / d K_eta: 3e-7 rad per N m s, off by 4%).  The
+fixed step's certificate is judged against rtol = atol = 1e-3 (its error norm is 0.44 there; at
+the default 1e-5 the run is unresolved and its derivatives NaN): tolerances do not move fixed steps."""
+    kw = dict(RUN, scheme="stiff", dt=5e-4, rtol=1e-3, atol=1e-3)
     res = bj.rollout(sensitivities=NAMES, **kw)
+    assert bool(res["numerically_resolved"])
     for name in NAMES:
         _check(res, name, kw, 5e-3, elastic=1e-3)
 
