@@ -119,7 +119,7 @@ def run_flat_with_sensitivities(flat, cfg: SimConfig, names, max_blocks: int = 1
         for k, v in tangent.items():
             out[f"d_{k}_d_{name}"] = np.asarray(v)[:n_lanes]
     unresolved = ~np.asarray(out["numerically_resolved"], bool)  # the derivative of a run nobody can trust
-    for k in out:
-        if k.startswith("d_") and unresolved.any():
+    if unresolved.any():
+        for k in [k for k in out if k.startswith("d_")]:
             out[k] = np.where(unresolved.reshape((-1,) + (1,) * (out[k].ndim - 1)), np.nan, out[k])
     return out

@@ -410,20 +410,15 @@ def check_study(st: Study) -> None:
                          f"at most {MAX_CHUNKS} are allowed: raise --chunk or coarsen the grid")
     if st.heatmaps and not st.axes:
         raise StudyError("heatmap: the study has no [axes] to draw")
-    def kind_of(name):  # a derivative is a variable of the results only when the study asks for it
-        parts = V.derivative_parts(name)
-        return None if parts and parts[1] not in st.sensitivities else V.kind(name)
-
-    for h in st.heatmaps:
-        for m in h.get("metrics", ()) if isinstance(h.get("metrics", ()), (list, tuple)) else ():
-            parts = V.derivative_parts(str(m).split("[")[0].strip())
-            if parts and parts[1] not in st.sensitivities:
-                raise StudyError(f"heatmap metrics: {m!r} needs sensitivities = [\"{parts[1]}\"] in the study "
-                                 f"(or --sensitivity {parts[1]})")
     try:
-        study_plots(st.heatmaps, st.axis_values, kind_of)
+        plots = study_plots(st.heatmaps, st.axis_values)
     except PlotError as e:
         raise StudyError(str(e)) from None
+    for _, view in plots:  # a derivative is a variable of the results only when the study asks for it
+        parts = V.derivative_parts(getattr(view, "metric", ""))
+        if parts and parts[1] not in st.sensitivities:
+            raise StudyError(f"heatmap metrics: {view.metric!r} needs sensitivities = [\"{parts[1]}\"] in the study "
+                             f"(or --sensitivity {parts[1]})")
     try:
         P.resolve(st.sets, preset=st.preset)
     except P.ParameterError as e:

@@ -146,8 +146,8 @@ def attributes(name: str) -> dict:
         return {"long_name": f"{symbol}, {meaning}", "units": units}
     if name in NUMBERS or name in VECTORS:
         return dict(zip(("long_name", "units"), (NUMBERS | VECTORS)[name]))
-    if derivative_parts(name):
-        return dict(zip(("long_name", "units"), derivative_attributes(*derivative_parts(name))))
+    if parts := derivative_parts(name):
+        return dict(zip(("long_name", "units"), derivative_attributes(*parts)))
     if name in BOOLEANS:
         return {"long_name": BOOLEANS[name]}
     if name in FLAGS:
