@@ -54,6 +54,7 @@ def enable() -> str | None:
     import jax
 
     if os.environ.get("BLFDSC_NO_CACHE", "").strip() not in ("", "0"):
+        jax.config.update("jax_enable_compilation_cache", False)  # JAX_COMPILATION_CACHE_DIR would still enable it
         return None
     path = jax.config.jax_compilation_cache_dir or default_dir()
     try:

@@ -106,7 +106,7 @@ def run_flat(flat: Mapping[str, np.ndarray], cfg: SimConfig, progress: Callable 
             t0 = _time.perf_counter()
             run(done, done + seg)
             done += seg
-            fin = np.asarray(stiff.finished(carry, cfg.horizon))
+            fin = stiff.finished_on_host(carry, cfg.horizon)
             el = _time.perf_counter() - t0
             if fin[:n_lanes].all():
                 break
@@ -266,18 +266,27 @@ def pitch_error_of(values: Mapping[str, np.ndarray], shape: tuple, reference="in
 
 @functools.lru_cache(maxsize=32)
 def _pitch_error_fn(reference: str, ndim: int):
-    """jit(vmap^ndim(|e_θ(0)|)): one compiled call (cached on disk too), not the op-by-op dispatch of
-    the initial state's trigonometry (measured 2.4 s of a 9 s warm ``blfdsc simulate``)."""
+    """jit(vmap^ndim(|e_θ(0)|)): one compiled call (kept in the program store and the compilation
+    cache), not the op-by-op dispatch of the initial state's trigonometry (measured 2.4 s of a 9 s
+    warm ``blfdsc simulate``)."""
+    from . import store
+
     ref = get_reference(reference)
 
-    def one(p):
-        x0 = closed_loop.initial_state(p, ref)
-        return jnp.abs(x0.eta_c[1] - x0.eta[1])
+    def make():
+        def one(p):
+            x0 = closed_loop.initial_state(p, ref)
+            return jnp.abs(x0.eta_c[1] - x0.eta[1])
 
-    fn = one
-    for _ in range(ndim):
-        fn = jax.vmap(fn)
-    return jax.jit(fn)
+        fn = one
+        for _ in range(ndim):
+            fn = jax.vmap(fn)
+        return fn
+
+    key = store.reference_key(ref)
+    if key is None or store.directory() is None:
+        return jax.jit(make())
+    return store.StoredFunction(make, "pitch_error", f"reference={key},ndim={ndim}")
 
 
 def validate_single(values: Mapping[str, np.ndarray], reference="involute") -> None:

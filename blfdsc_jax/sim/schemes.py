@@ -12,7 +12,7 @@ import functools
 
 import jax
 
-from . import auto, fixed, stiff
+from . import auto, fixed, stiff, store
 from .config import Program, SimConfig
 from .devices import mesh
 
@@ -37,10 +37,19 @@ def compiled(prog: Program, devices: tuple | None = None):
     so every horizon and step, and a sweep that advances chunks piecewise (progress, interruption),
     share one compilation.  With several ``devices`` the lane axis is split evenly over them with
     ``shard_map`` (each device runs the same vmapped program on its own lanes; inputs must be
-    placed with :func:`blfdsc_jax.sim.devices.lane_sharding`).
+    placed with :func:`blfdsc_jax.sim.devices.lane_sharding`).  On one device the traced programs
+    of built-in references are kept on disk (:mod:`.store`): a new process loads them instead of
+    tracing and lowering again.
     """
     if isinstance(prog, SimConfig):
         prog = prog.program
+    key = store.program_key(prog)
+    if (devices is None or len(devices) <= 1) and key is not None and store.directory() is not None:
+        # built lazily: a program loaded from the store needs none of its Python functions
+        fns = functools.cache(lambda: batch_functions(prog))
+        return (store.StoredFunction(lambda: fns()[0], "init", key),
+                store.StoredFunction(lambda: fns()[1], "advance", key, donate=(0,)),
+                store.StoredFunction(lambda: fns()[2], "finalize", key))
     v_init, v_adv, v_fin = batch_functions(prog)
     if devices is not None and len(devices) > 1:
         from jax.sharding import PartitionSpec as PS

@@ -66,13 +66,21 @@ def compiled_sensitivity(prog: Program):
     pytree), given at run time, so one compiled program serves every parameter.  Directions run one
     after the other, not vmapped together: a vmap over tangents multiplied the stiff scheme's
     compile memory past 8 GB (measured), and the primal is cheap beside the compile."""
-    run = whole_run(prog)
+    from . import store
 
-    def with_tangent(p, dp, tm, n_blocks):  # one jvp gives the run and its tangent: the run is traced once
-        out, tangent = jax.jvp(lambda p: run(p, tm, n_blocks), (p,), (dp,))
-        return out, {k: v for k, v in tangent.items() if k in SMOOTH}
+    def make():
+        run = whole_run(prog)
 
-    return jax.jit(with_tangent)
+        def with_tangent(p, dp, tm, n_blocks):  # one jvp gives the run and its tangent: the run is traced once
+            out, tangent = jax.jvp(lambda p: run(p, tm, n_blocks), (p,), (dp,))
+            return out, {k: v for k, v in tangent.items() if k in SMOOTH}
+
+        return with_tangent
+
+    key = store.program_key(prog)
+    if key is None or store.directory() is None:
+        return jax.jit(make())
+    return store.StoredFunction(make, "sensitivity", key)  # a new process loads it, untraced
 
 
 def direction(p: P.Params, name: str) -> P.Params:

@@ -33,6 +33,7 @@ from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax.flatten_util import ravel_pytree
 
 from ..model import closed_loop, params as P
@@ -274,3 +275,10 @@ def finished(carry: Carry, horizon) -> Any:
     """Per lane: nothing left to do (at the horizon, dead at an event, or stalled)."""
     ctl = carry.ctl
     return (ctl.t >= horizon) | ~carry.acc.alive | jnp.isfinite(ctl.t_stall)
+
+
+def finished_on_host(carry: Carry, horizon) -> np.ndarray:
+    """:func:`finished` in NumPy on the three arrays it reads (the driver's check between segments:
+    no eager JAX op, each of which would compile a program of its own)."""
+    t, alive, t_stall = (np.asarray(a) for a in (carry.ctl.t, carry.acc.alive, carry.ctl.t_stall))
+    return (t >= horizon) | ~alive | np.isfinite(t_stall)

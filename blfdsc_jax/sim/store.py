@@ -1,0 +1,174 @@
+"""Traced programs kept on disk (``jax.export``), so that a new process neither traces nor lowers them.
+
+JAX's persistent compilation cache (:mod:`blfdsc_jax.cache`) keeps compiled executables, keyed by
+the lowered module: every process must still trace and lower a program before it can look it up.
+For the rollout programs that is most of a warm single run (measured on the stiff scheme, one lane:
+4.8 s tracing and 1 s lowering of a 9-s warm ``blfdsc simulate --scheme stiff``).  This store keeps
+the lowered module itself, serialized by ``jax.export``, in ``programs/`` inside the compilation
+cache's directory, one file per program and argument shapes; a later process deserializes it
+(milliseconds), and the compiled executable then comes from the compilation cache as before (whose
+key covers what XLA's compile depends on, ``XLA_FLAGS`` included; the lowered module does not).
+
+A stored program is keyed by everything its trace depends on: the package's source
+(:func:`blfdsc_jax.provenance.source_hash`, so any edit makes new entries), the JAX and jaxlib
+versions, the backend, JAX's 64-bit mode, the program's static settings
+(:class:`~blfdsc_jax.sim.config.Program`, the reference by its built-in name) and the shapes and
+dtypes of its arguments.  Only programs of built-in references on one device are stored (a user's
+reference function has no stable identity; a multi-device program is traced once per sweep
+process, where it is amortised over the run).  ``BLFDSC_NO_CACHE=1`` turns the store off with the
+compilation cache; without the ``flatbuffers`` package (``jax.export``'s serializer) it is off too.
+Writes are atomic (a temporary file renamed into place), so processes may share the directory; an
+unreadable entry is replaced; at most :data:`MAX_ENTRIES` are kept (the least recently used go).
+
+Calling a stored program runs the same StableHLO that ``jax.jit`` would compile for the function
+(``tests/test_store.py`` checks bit-identical results), wrapped in a ``jax.jit`` of its own.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import hashlib
+import os
+import pickle
+import tempfile
+
+import jax
+
+MAX_ENTRIES = 64
+"""Most programs kept in the store; beyond it the least recently used files are deleted."""
+FORMAT = 1
+"""Version of an entry's layout (part of the key)."""
+
+
+@functools.lru_cache(maxsize=1)
+def _source():
+    from ..provenance import source_hash
+
+    return source_hash(32)  # the code this process imported (edits after import do not change it)
+
+
+def directory() -> str | None:
+    """The store's directory (``programs/`` in the compilation cache's), or None when it is off."""
+    from .. import cache
+
+    base = cache.directory()
+    if base is None or os.environ.get("BLFDSC_NO_CACHE", "").strip() not in ("", "0"):
+        return None
+    try:
+        import flatbuffers  # noqa: F401  (jax.export's serializer)
+    except ImportError:
+        return None
+    return os.path.join(base, "programs")
+
+
+def reference_key(ref) -> str | None:
+    """A built-in reference's name; None for any other (it has no identity across processes)."""
+    from ..model.references import REFERENCES
+
+    return ref.name if REFERENCES.get(getattr(ref, "name", None)) is ref else None
+
+
+def program_key(prog) -> str | None:
+    """The static part of a program's key (None when it cannot be stored: a user reference)."""
+    parts = []
+    for f in dataclasses.fields(prog):
+        v = getattr(prog, f.name)
+        if f.name == "reference":
+            v = reference_key(v)
+            if v is None:
+                return None
+        parts.append(f"{f.name}={v!r}")
+    return ",".join(parts)
+
+
+def _aval(leaf):
+    a = jax.typeof(leaf) if hasattr(jax, "typeof") else jax.api_util.shaped_abstractify(leaf)
+    return (tuple(a.shape), str(a.dtype), bool(getattr(a, "weak_type", False)))
+
+
+class StoredFunction:
+    """``make()``'s function jit-compiled per argument shapes, its traced program kept in the store
+    under ``name`` + ``static_key``; ``donate``: positional arguments whose buffers may be reused
+    (as ``jax.jit``'s ``donate_argnums``).  ``make`` (no arguments, returns the function) is called
+    only when a program must be traced: one loaded from the store needs none of its Python.  With
+    the store off it is a plain ``jax.jit``."""
+
+    def __init__(self, make, name: str, static_key: str, donate: tuple = ()):
+        self._make, self._name, self._static, self._donate = make, name, static_key, tuple(donate)
+        self._folder = directory()
+        self._jit = jax.jit(make(), donate_argnums=self._donate) if self._folder is None else None
+        self._calls = {}
+
+    def __call__(self, *args):
+        if self._jit is not None:
+            return self._jit(*args)
+        leaves, in_tree = jax.tree_util.tree_flatten(args)
+        avals = tuple(_aval(x) for x in leaves)
+        hit = self._calls.get((in_tree, avals))
+        if hit is None:
+            hit = self._calls[(in_tree, avals)] = self._build(args, leaves, in_tree, avals)
+        call, out_tree = hit
+        return jax.tree_util.tree_unflatten(out_tree, call(*leaves))
+
+    def lower(self, *args):
+        """``jax.jit(fn).lower(*args)`` (not through the store: what a cold compile costs)."""
+        return jax.jit(self._make(), donate_argnums=self._donate).lower(*args)
+
+    def _donated_leaves(self, args):
+        idx, start = [], 0
+        for i, a in enumerate(args):
+            n = len(jax.tree_util.tree_leaves(a))
+            if i in self._donate:
+                idx += range(start, start + n)
+            start += n
+        return tuple(idx)
+
+    def _key(self, in_tree, avals) -> str:
+        import jaxlib
+
+        text = repr((FORMAT, _source(), jax.__version__, jaxlib.__version__, jax.default_backend(),
+                     bool(jax.config.jax_enable_x64), self._name,
+                     self._static, str(in_tree), avals))
+        return hashlib.sha256(text.encode()).hexdigest()[:40]
+
+    def _build(self, args, leaves, in_tree, avals):
+        from jax import export
+
+        donate = self._donated_leaves(args)
+        folder = self._folder
+        path = os.path.join(folder, f"{self._name}-{self._key(in_tree, avals)}.jaxprog")
+        if os.path.exists(path):
+            try:
+                with open(path, "rb") as fh:
+                    blob, out_tree = pickle.load(fh)
+                exp = export.deserialize(bytearray(blob))
+                os.utime(path)  # least recently used goes first
+                return jax.jit(exp.call, donate_argnums=donate), out_tree
+            except Exception:  # a truncated or foreign file: export again and replace it
+                pass
+        fn, out = self._make(), {}
+
+        def flat(*xs):
+            res = fn(*jax.tree_util.tree_unflatten(in_tree, xs))
+            ys, out["tree"] = jax.tree_util.tree_flatten(res)
+            return ys
+
+        exp = export.export(jax.jit(flat))(*[jax.ShapeDtypeStruct(s, d, weak_type=w) for s, d, w in avals])
+        _write(folder, path, pickle.dumps((exp.serialize(), out["tree"])))
+        return jax.jit(exp.call, donate_argnums=donate), out["tree"]
+
+
+def _write(folder: str, path: str, data: bytes) -> None:
+    try:
+        os.makedirs(folder, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=folder, prefix=".tmp-")
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+        os.replace(tmp, path)
+        entries = sorted((e for e in os.scandir(folder) if e.name.endswith(".jaxprog")),
+                         key=lambda e: e.stat().st_mtime)
+        for e in entries[:-MAX_ENTRIES]:
+            os.unlink(e.path)
+    except OSError:  # a read-only or full disk: run without storing
+        pass

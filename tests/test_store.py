@@ -1,0 +1,103 @@
+"""The program store (sim/store.py): traced programs kept on disk, loaded by later processes."""
+
+import os
+import subprocess
+import sys
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from blfdsc_jax.sim import store
+
+
+class Pair(NamedTuple):
+    a: jax.Array
+    b: jax.Array
+
+
+def toy(c: Pair, k):
+    """A small function with a pytree in and out, a loop and a transcendental (compiles in ms)."""
+    def body(i, c):
+        return Pair(c.a * jnp.cos(k) + jnp.sin(c.b), c.b + 0.1 * c.a)
+
+    c = jax.lax.fori_loop(0, 5, body, c)
+    return {"c": c, "norm": jnp.sqrt(c.a ** 2 + c.b ** 2)}
+
+
+def _never():
+    raise AssertionError("a stored program must not be traced again")
+
+
+@pytest.fixture
+def folder(tmp_path, monkeypatch):
+    monkeypatch.setattr(store, "directory", lambda: str(tmp_path / "programs"))
+    return tmp_path / "programs"
+
+
+def test_a_stored_program_is_loaded_without_tracing_and_gives_the_same_bits(folder):
+    c = Pair(jnp.linspace(0.0, 1.0, 4), jnp.linspace(-1.0, 2.0, 4))
+    want = jax.jit(toy)(c, jnp.asarray(0.3))
+    first = store.StoredFunction(lambda: toy, "toy", "v=1")
+    got = first(c, jnp.asarray(0.3))
+    assert len(os.listdir(folder)) == 1
+    again = store.StoredFunction(_never, "toy", "v=1")  # as a new process would: make() is never called
+    for res in (got, again(c, jnp.asarray(0.3))):
+        assert jax.tree_util.tree_structure(res) == jax.tree_util.tree_structure(want)
+        for x, y in zip(jax.tree_util.tree_leaves(res), jax.tree_util.tree_leaves(want)):
+            np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+
+
+def test_entries_are_keyed_by_shapes_and_static_settings(folder):
+    f = store.StoredFunction(lambda: toy, "toy", "v=1")
+    f(Pair(jnp.zeros(4), jnp.ones(4)), jnp.asarray(0.3))
+    f(Pair(jnp.zeros(8), jnp.ones(8)), jnp.asarray(0.3))  # another lane count
+    store.StoredFunction(lambda: toy, "toy", "v=2")(Pair(jnp.zeros(4), jnp.ones(4)), jnp.asarray(0.3))
+    assert len(os.listdir(folder)) == 3
+
+
+def test_a_damaged_entry_is_replaced(folder):
+    c, k = Pair(jnp.arange(3.0), jnp.ones(3)), jnp.asarray(1.1)
+    want = store.StoredFunction(lambda: toy, "toy", "v=1")(c, k)
+    (path,) = folder.iterdir()
+    path.write_bytes(path.read_bytes()[:100])  # a truncated write of another process
+    got = store.StoredFunction(lambda: toy, "toy", "v=1")(c, k)
+    np.testing.assert_array_equal(np.asarray(got["norm"]), np.asarray(want["norm"]))
+    assert store.StoredFunction(_never, "toy", "v=1")(c, k)["norm"].shape == (3,)  # rewritten whole
+
+
+def test_the_store_is_bounded(folder, monkeypatch):
+    monkeypatch.setattr(store, "MAX_ENTRIES", 2)
+    f = store.StoredFunction(lambda: toy, "toy", "v=1")
+    for n in (1, 2, 3, 4):
+        f(Pair(jnp.zeros(n), jnp.ones(n)), jnp.asarray(0.3))
+    assert len([p for p in os.listdir(folder) if p.endswith(".jaxprog")]) == 2
+
+
+def test_donated_arguments_are_donated(folder):
+    f = store.StoredFunction(lambda: toy, "toy", "v=1", donate=(0,))
+    c = Pair(jnp.zeros(4), jnp.ones(4))
+    f(c, jnp.asarray(0.3))
+    assert c.a.is_deleted() and c.b.is_deleted()
+
+
+def test_user_references_are_not_stored():
+    from blfdsc_jax.model.references import get_reference
+    from blfdsc_jax.sim.config import make_config
+
+    assert store.program_key(make_config(horizon=1.0).program) is not None
+    custom = make_config(horizon=1.0, reference=lambda t: jnp.stack([t, 0 * t, 0 * t])).program
+    assert store.program_key(custom) is None
+    assert store.reference_key(get_reference("helix")) == "helix"
+
+
+def test_no_cache_turns_the_store_off(tmp_path):
+    """BLFDSC_NO_CACHE=1 turns off the compilation cache, even with JAX_COMPILATION_CACHE_DIR set
+    (JAX reads that variable itself), and the store with it."""
+    code = ("import blfdsc_jax, jax; from blfdsc_jax.sim import store; "
+            "print(blfdsc_jax.COMPILATION_CACHE, store.directory(), jax.config.jax_enable_compilation_cache)")
+    env = dict(os.environ, BLFDSC_NO_CACHE="1", JAX_COMPILATION_CACHE_DIR=str(tmp_path / "c"))
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True).stdout
+    assert out.split() == ["None", "None", "False"]
