@@ -127,13 +127,16 @@ def test_lane_is_independent_of_its_batch_and_nan_lanes(paper_pair):
     np.testing.assert_allclose(alone["final_zeta"], s["final_zeta"][5], rtol=0, atol=1e-12)
 
 
-def test_filter_escape_is_found_by_the_stiff_scheme():
-    """Paper gains on the helix: (11) escapes at t = 0.08067 s (the independent reference, all
-    scipy methods agree to 1e-9).  The adaptive steps follow the blow-up until they fall below the
-    floor with |e_f| >= 4: that is the escape, at the step's time (not the sample grid's)."""
-    r = bj.rollout({"theta0": np.full(8, 0.3)}, reference="helix", horizon=0.2, scheme="stiff")
+def test_filter_escape_is_found_by_the_stiff_scheme(escape_reference):
+    """k_zeta = 1 on the involute: (11) escapes at t ~ 1.739 s (the independent reference).  The
+    adaptive steps follow the blow-up until they fall below the floor with |e_f| >= 4: that is the
+    escape, at the step's time (not the sample grid's); measured 2.5e-6 s after the reference's
+    |e_f| > 10 (the blow-up is finite-time: 4 to 10 takes far less than the tolerance)."""
+    from conftest import ESCAPE_CASE
+
+    r = bj.rollout({k: np.full(8, v) for k, v in ESCAPE_CASE.items()}, horizon=2.0, scheme="stiff")
     assert STATUS[int(r["status"][0])] == "filter_escaped" and bool(r["numerically_resolved"][0])
-    assert abs(float(r["t_filter_escaped"][0]) - 0.08067) < 5e-5
+    assert abs(float(r["t_filter_escaped"][0]) - escape_reference) < 5e-5
     assert not bool(r["stalled"][0]) and float(r["t_end"][0]) <= float(r["t_filter_escaped"][0])
 
 

@@ -70,7 +70,7 @@ class Program:
     """
 
     scheme: str
-    auto: bool  # RK4: dt = "auto"; stiff: adaptive steps
+    auto: bool  # RK4: dt = "auto" (another scheme); the stiff scheme: always False (Timing.adaptive)
     reference: Reference
     block: int
     dtype: str
@@ -90,6 +90,7 @@ class Timing(NamedTuple):
     atol: Any
     sample_dt: Any  # s: stiff scheme, spacing of the metric samples
     n_samples: Any  # int32: the last sample index (the grid is min(j sample_dt, horizon), j = 0..n)
+    adaptive: Any  # bool: stiff scheme, adaptive steps (dt = "auto") rather than fixed ones
 
 
 @dataclass(frozen=True)
@@ -214,7 +215,9 @@ class SimConfig:
 
     @property
     def program(self) -> Program:
-        return Program(scheme=self.scheme, auto=self.auto, reference=self.reference, block=self.block,
+        """The static part.  The stiff scheme's adaptive and fixed steps are one program (the choice
+        is traced, :attr:`Timing.adaptive`): a few selects per attempt, one compilation fewer."""
+        return Program(scheme=self.scheme, auto=self.auto and not self.stiff, reference=self.reference, block=self.block,
                        dtype=self.dtype, unroll=int(self.unroll), safety=float(self.safety), n_record=self.n_record)
 
     def timing(self) -> Timing:
@@ -224,7 +227,7 @@ class SimConfig:
         i = lambda v: jnp.asarray(v, jnp.int32)  # noqa: E731
         dt, n = (self.dt_max, 0) if self.auto else (self.step, self.n_steps)
         return Timing(f(self.horizon), f(dt), i(n), f(self.record_spacing), f(self.rtol), f(self.atol),
-                      f(self.sample_dt), i(self.n_samples))
+                      f(self.sample_dt), i(self.n_samples), jnp.asarray(self.stiff and self.auto))
 
     def _fixed(self, what):
         if self.auto:

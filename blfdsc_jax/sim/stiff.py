@@ -139,7 +139,6 @@ def lane_functions(prog: Program):
     dtype = jnp.dtype(prog.dtype)
     tab = TABLEAUS[prog.scheme]
     lu_plan = elimination_plan(ref, prog.dtype)
-    adaptive = prog.auto
     order = tab.embedded_order
 
     def grid(j, tm: Timing):
@@ -148,7 +147,7 @@ def lane_functions(prog: Program):
     def init(p: P.Params, tm: Timing) -> Carry:
         x0, _, acc, rec = initial(p, ref, dtype, 0.75 * tm.horizon, prog.n_record)
         c = lambda v: jnp.asarray(v, dtype)  # noqa: E731
-        h0 = jnp.minimum(tm.dt, H_START) if adaptive else tm.dt
+        h0 = jnp.where(tm.adaptive, jnp.minimum(tm.dt, H_START), tm.dt)
         ctl = StiffControl(t=c(0.0), h=h0, h_acc=c(0.0), e_acc=c(1.0), rejected=jnp.asarray(False),
                            j=jnp.asarray(1, jnp.int32), n_acc=jnp.asarray(0, jnp.int32),
                            n_rej=jnp.asarray(0, jnp.int32), h_min=c(jnp.inf), err_max=c(-jnp.inf), t_stall=c(jnp.inf))
@@ -205,18 +204,17 @@ def lane_functions(prog: Program):
         y, err, dense = rosenbrock.step(tab, field(p, ref), ctl.t, x, h, ft, solve, f0=f0)
         en = jax.lax.stop_gradient(rosenbrock.error_norm(err, x, y, tm.rtol, tm.atol))  # steps held
         ok = _finite(y) & jnp.isfinite(en)
-        accept = active & ok & ((en <= 1.0) if adaptive else True)
+        adaptive = tm.adaptive  # traced: fixed and adaptive steps are one program
+        accept = active & ok & ((en <= 1.0) | ~adaptive)
         t1 = jnp.where(last, T, ctl.t + h)
         j, acc, rec = sample(x, y, dense, ctl.t, h, t1, accept, acc, rec, ctl.j, p, tm)
         keep = lambda new, old: jax.tree_util.tree_map(lambda a, b: jnp.where(accept, a, b), new, old)  # noqa: E731
-        if adaptive:
-            pred = accept & (ctl.h_acc > 0)
-            h_new = rosenbrock.propose(h, en, order, jnp.where(pred, ctl.h_acc, h), jnp.where(pred, ctl.e_acc, en))
-            h_new = jnp.where(accept & ctl.rejected, jnp.minimum(h_new, h), h_new)
-            h_new = jnp.where(ok, h_new, 0.2 * h)
-        else:
-            h_new = tm.dt
-        stall = active & (~ok if not adaptive else h_new < H_FLOOR * T)
+        pred = accept & (ctl.h_acc > 0)
+        h_new = rosenbrock.propose(h, en, order, jnp.where(pred, ctl.h_acc, h), jnp.where(pred, ctl.e_acc, en))
+        h_new = jnp.where(accept & ctl.rejected, jnp.minimum(h_new, h), h_new)
+        h_new = jnp.where(ok, h_new, 0.2 * h)
+        h_new = jnp.where(adaptive, h_new, tm.dt)
+        stall = active & jnp.where(adaptive, h_new < H_FLOOR * T, ~ok)
         # a lane whose filter (11) is blowing up cannot be followed by any step: that is the escape
         e_f = jnp.maximum(jnp.maximum(jnp.abs(x.e_f[0]), jnp.abs(x.e_f[1])), jnp.abs(x.e_f[2]))
         escape = stall & (e_f >= metrics.ESCAPE_NEAR_E_F)
