@@ -137,3 +137,30 @@ def test_a_directory_with_other_files_is_refused(tmp_path, capsys):
         code = main(["frontier", "--along", "k_zeta=1:2", "--horizon", "0.01", "--quiet", "--out", str(out), *force])
         assert code == 2 and "notes.txt" in capsys.readouterr().err
     assert (out / "notes.txt").read_text() == "mine" and sorted(os.listdir(out)) == ["notes.txt"]
+
+
+def test_runs_go_in_padded_chunks_of_one_lane_count(monkeypatch):
+    """Every batched run of a frontier has the same lane count, min(chunk, cells x scan) (one
+    compiled program for the scan and all bisection iterations, memory bounded), and the pairs'
+    results come back in order, the padding dropped."""
+    from blfdsc_jax.study.spec import parse_axis
+
+    st = bj.Study(name="t", horizon=0.1)
+    st.axes, st.chunk = [parse_axis("theta0", "0:0.3:3")], 4
+    fs = F.FrontierSpec(along="k_zeta", lo=1.0, hi=3.0, study=st, outcome="ok", tol=1e-3, scan=3)
+    plan = F.plan_frontier(fs)
+    assert plan.lanes == 4
+    sizes = []
+
+    def fake_run_flat(flat, cfg, devices=None, progress=None):
+        sizes.append(len(flat["k_zeta"]))
+        code = np.round(10 * flat["k_zeta"] + 100 * flat["theta0"]).astype(np.int32)  # says which pair it was
+        return {"status": np.where(code % 2 == 0, OK, ESC)}, None
+
+    monkeypatch.setattr(F.R, "run_flat", fake_run_flat)
+    cells, values = np.array([0, 0, 1, 2, 2, 1, 0, 2, 1]), np.linspace(1.0, 3.0, 9)
+    holds, known, status = F._run(fs, plan, cells, values, None, None)
+    assert sizes == [4, 4, 4] and len(status) == 9 and known.all()
+    code = np.round(10 * values + 100 * np.array([0.0, 0.15, 0.3])[cells]).astype(int)
+    np.testing.assert_array_equal(status, np.where(code % 2 == 0, OK, ESC))
+    np.testing.assert_array_equal(holds, code % 2 == 0)

@@ -3,10 +3,14 @@
 A grid answers "where" only to its spacing; a frontier is bracketed to a stated tolerance:
 
 1. a coarse scan of ``scan`` values of the parameter in [lo, hi] for every cell of the other axes
-   (one batched rollout);
+   (batched rollouts);
 2. every bracket where the outcome changes between neighbouring scan points whose runs are both
    valid and numerically resolved is bisected, all brackets of all cells together, one batched
    rollout per iteration, until it is at most ``tol · max(1, |value|)`` wide.
+
+The runs go in chunks of ``chunk`` lanes at most (the study's setting), each padded to one lane
+count, min(chunk, cells × scan), as a sweep's chunks are: one compiled program serves the scan and
+every bisection iteration, and memory stays bounded however many cells there are.
 
 A bracket with a numerically unresolved end is reported unresolved, never as a boundary (nor is one
 whose bisection meets an unresolved run: it stops there); invalid configurations (MODEL.md's rules)
@@ -283,6 +287,7 @@ class FrontierPlan:
     flat: dict  # the other axes' cells
     n_cells: int
     scan_values: np.ndarray
+    lanes: int  # every batched run is padded to this many lanes (one compiled program)
 
 
 def plan_frontier(fs: FrontierSpec) -> FrontierPlan:
@@ -290,16 +295,24 @@ def plan_frontier(fs: FrontierSpec) -> FrontierPlan:
     st = fs.study
     cfg = st.sim_config()
     flat = grid_values(st)
-    return FrontierPlan(cfg, flat, st.n_cells, np.linspace(fs.lo, fs.hi, fs.scan))
+    return FrontierPlan(cfg, flat, st.n_cells, np.linspace(fs.lo, fs.hi, fs.scan),
+                        min(int(st.chunk), st.n_cells * fs.scan))
 
 
 def _run(fs, plan, cells, values, devices, progress):
-    """Batched rollouts of (cell, value) pairs; returns (holds, known, status) per pair."""
-    flat = {k: np.asarray(v)[cells] for k, v in plan.flat.items()}
-    flat[fs.along] = np.asarray(values, float)
-    out, _ = R.run_flat(flat, plan.cfg, devices=devices, progress=progress)
-    holds, known = evaluate(fs.terms, out)
-    return holds, known, np.asarray(out["status"], np.int32)
+    """Batched rollouts of (cell, value) pairs, in chunks of ``plan.lanes`` (the last padded with
+    copies of its first pair, whose results are dropped); returns (holds, known, status) per pair."""
+    cells, values = np.asarray(cells), np.asarray(values, float)
+    parts = []
+    for lo in range(0, len(cells), plan.lanes):
+        n = min(plan.lanes, len(cells) - lo)
+        idx = np.concatenate([np.arange(lo, lo + n), np.full(plan.lanes - n, lo)])
+        flat = {k: np.asarray(v)[cells[idx]] for k, v in plan.flat.items()}
+        flat[fs.along] = values[idx]
+        out, _ = R.run_flat(flat, plan.cfg, devices=devices, progress=progress)
+        holds, known = evaluate(fs.terms, out)
+        parts.append((holds[:n], known[:n], np.asarray(out["status"], np.int32)[:n]))
+    return tuple(np.concatenate(a) for a in zip(*parts))
 
 
 def run_frontier(fs: FrontierSpec, out_dir: str, *, force: bool = False, devices=None,
