@@ -42,3 +42,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("blfdsc: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # `blfdsc simulate --json | head`: the reader left; nothing to report
+        import os
+
+        try:  # Python's own flush of the dead pipe at exit would print a traceback-like warning
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        except OSError:
+            pass
+        return 141
