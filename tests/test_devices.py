@@ -17,11 +17,11 @@ RTOL, ATOL = 1e-10, 1e-12
 def test_two_host_devices_are_in_use():
     assert jax.local_device_count() == 2
     assert D.split_plan(1, 2) == (1, 1)  # one lane: one device, no copies
-    assert D.split_plan(3, 2) == (1, 4)  # small batches stay on one device, padded to a power of two
+    assert D.split_plan(3, 2) == (1, 8)  # small batches stay on one device, padded to 8 lanes at least
     assert D.split_plan(17, 2) == (2, 16)  # 9 per device, padded to 16
     assert D.split_plan(1024, 2) == (2, 512)
     assert D.split_plan(5000, 2) == (2, 3072)  # above 1024 per device: multiples of 1024
-    assert [D.bucket(n) for n in (1, 2, 3, 9, 1024, 1025)] == [1, 2, 4, 16, 1024, 2048]
+    assert [D.bucket(n) for n in (1, 2, 3, 8, 9, 1024, 1025)] == [1, 8, 8, 8, 16, 1024, 2048]
 
 
 def _assert_same(a, b):
@@ -35,8 +35,9 @@ def _assert_same(a, b):
 
 
 def test_sharded_rollout_matches_one_device_with_a_poisoned_lane():
-    # 17 lanes (9 + 8 over two devices, both padded to 16); lane 2 is a NaN gain, lane 4 escapes the filter
-    kz = np.array([6.0, 8.0, np.nan, 10.0, 1.0] + list(np.linspace(3, 12, 12)))
+    # 16 lanes (8 + 8 over two devices); lane 2 is a NaN gain, lane 4 escapes the filter; without
+    # lane 2, 15 lanes stay on one device, padded to 16 (the program of the one-device run)
+    kz = np.array([6.0, 8.0, np.nan, 10.0, 1.0] + list(np.linspace(3, 12, 11)))
     one = bj.rollout({"k_zeta": kz}, preset="paper", horizon=0.3, devices=1)
     two = bj.rollout({"k_zeta": kz}, preset="paper", horizon=0.3, devices=2)
     _assert_same(one, two)
@@ -44,6 +45,7 @@ def test_sharded_rollout_matches_one_device_with_a_poisoned_lane():
     # the healthy lanes are untouched by the poisoned one, on either device
     keep = [i for i in range(len(kz)) if i != 2]
     clean = bj.rollout({"k_zeta": kz[keep]}, preset="paper", horizon=0.3, devices=2)
+    assert D.split_plan(len(keep), 2) == (1, 16) and D.split_plan(len(kz), 2) == (2, 8)
     for k in ("final_zeta", "final_eta", "max_abs_e_theta", "rk4_excess"):
         np.testing.assert_allclose(two[k][keep], clean[k], rtol=RTOL, atol=ATOL, err_msg=k)
 
@@ -53,8 +55,8 @@ def test_sweep_dataset_does_not_depend_on_device_count(tmp_path):
 
     def study():
         st = S.Study(name="dev")
-        st.axes = [S.parse_axis("k_zeta", "4:10:3"), S.parse_axis("theta0", "0,0.5")]
-        st.horizon, st.chunk = 0.2, 4  # two chunks, the second padded
+        st.axes = [S.parse_axis("k_zeta", "4:10:9"), S.parse_axis("theta0", "0,0.5")]
+        st.horizon, st.chunk = 0.2, 16  # 18 cells: two chunks of 16 lanes (on two devices: 8 + 8), the second padded
         return st
 
     a = bj.run_study(study(), str(tmp_path / "one"), progress=False, heatmaps=False, devices=1)

@@ -99,11 +99,19 @@ BUCKET_POW2_UP_TO = 1024
 """Lanes per device are padded to a power of two up to this, to a multiple of it above: a few
 program sizes serve every batch (one compilation each, then the persistent cache).  A single lane
 is not padded: it runs 44% faster per step than 8 lanes (17.1 vs 24.6 µs, paper case, measured)."""
+BUCKET_MIN = 8
+"""Smallest padded batch: 2 to 8 lanes all run as 8, one compiled program instead of three (each
+8-20 s to compile cold); a step of so few lanes is dispatch-bound, 2 lanes cost 0.87x of 8."""
 
 
 def bucket(n: int) -> int:
-    """The padded lane count of a device for ``n`` lanes (see :data:`BUCKET_POW2_UP_TO`)."""
+    """The padded lane count of a device for ``n`` lanes (see :data:`BUCKET_POW2_UP_TO`,
+    :data:`BUCKET_MIN`)."""
     n = max(1, int(n))
+    if n == 1:
+        return 1
+    if n <= BUCKET_MIN:
+        return BUCKET_MIN
     if n <= BUCKET_POW2_UP_TO:
         return 1 << (n - 1).bit_length()
     return -(-n // BUCKET_POW2_UP_TO) * BUCKET_POW2_UP_TO
