@@ -22,8 +22,29 @@ N_TEST_DEVICES = use_cpu_devices(2)
 sys.path.insert(0, os.path.dirname(__file__))
 
 
+def pytest_collection_modifyitems(session, config, items):
+    """The README and example-file checks run last: their fresh interpreters (snippets, scripts)
+    then load the programs the other tests compiled (the session's compilation cache and program
+    store) instead of compiling them again."""
+    items.sort(key=lambda item: item.nodeid.startswith("tests/test_readme.py"))
+
+
 @pytest.fixture(scope="session")
 def rng():
     import numpy as np
 
     return np.random.default_rng(20261213)
+
+
+ESCAPE_CASE = {"theta0": 0.0, "k_zeta": 1.0}
+"""Paper gains but k_zeta = 1 on the involute: the filter (11) escapes at t ~ 1.739 s."""
+
+
+@pytest.fixture(scope="session")
+def escape_reference():
+    """The independent reference's escape time of :data:`ESCAPE_CASE` (LSODA; its own test |e_f| > 10)."""
+    import reference_impl as ref
+
+    r = ref.reference_rollout(dict(ref.PAPER, **ESCAPE_CASE), "involute", 2.0, t_eval=[0.0, 2.0], method="LSODA")
+    assert r["status"] == "auxiliary filter escaped"
+    return float(r["t_event"])

@@ -146,8 +146,9 @@ def test_run_without_event_has_no_marks_and_titles_with_overrides(capsys, tmp_pa
             assert all(_vertical_lines(ax) == [] for ax in fig.axes), name
 
 
-def test_first_event_json(capsys):
-    code, out, err = run_cli(capsys, "simulate", *ESCAPE, "--json")
+def test_first_event_json(capsys, tmp_path):
+    # --plot: the recorded program of the figures test above (one compile for both)
+    code, out, err = run_cli(capsys, "simulate", *ESCAPE, "--json", "--plot", str(tmp_path))
     obj = json.loads(out)
     assert obj["status"] == "filter_escaped"
     assert obj["first_event"] == {"event": "filter_escaped", "t": obj["t_filter_escaped"]}
@@ -236,3 +237,14 @@ def test_console_script_exit_code_and_no_traceback():
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2
     assert proc.stderr.strip() == "blfdsc: error: mass must be > 0, got -1.0"
+
+
+def test_a_reader_that_leaves_early_gets_no_traceback():
+    """`blfdsc simulate --json | head -c 1`: the pipe closes before the output is written; the
+    command ends quietly (exit 141, 128 + SIGPIPE, like other Unix tools), no traceback."""
+    proc = subprocess.Popen([sys.executable, "-m", "blfdsc_jax.cli", "simulate", "--json", *FAST],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc.stdout.close()  # the reader is gone before simulate prints
+    err = proc.stderr.read()
+    assert proc.wait(timeout=300) == 141
+    assert "Traceback" not in err and "BrokenPipe" not in err and "Exception ignored" not in err, err

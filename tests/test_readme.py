@@ -6,7 +6,7 @@ freely:
 * ```python blocks: each runs in a fresh interpreter (cwd a temporary directory, this checkout
   first on ``sys.path``) and must exit 0.  A slow snippet should use a short horizon itself.
 * ```toml blocks: each is written to a file and run as
-  ``blfdsc sweep FILE --horizon 0.05 --out TMP --quiet`` (the CLI's ``main``); must exit 0.
+  ``blfdsc sweep FILE --horizon 0.05 --chunk 8 --out TMP --quiet`` (the CLI's ``main``); must exit 0.
 * ``blfdsc ...`` command lines, in ```bash blocks and in inline code spans (e.g. `srun ... blfdsc
   sweep ...`): every one is parsed by the CLI's own parser (``cli.build_parser``), so its command
   and options exist.  A usage synopsis (a line with ``[optional]`` parts) is not parsed whole:
@@ -16,7 +16,7 @@ freely:
   is the toml blocks' and the example files' job), and so are ``plot`` lines (they need results)
   and ``--version``/``--help``.
 * the example study files ``studies/*.toml``: each runs as ``blfdsc sweep FILE --horizon 0.01
-  --out TMP --quiet``; studies/default.toml is also what README's first command runs.
+  --chunk 8 --out TMP --quiet``; studies/default.toml is also what README's first command runs.
 
 Other shell lines (pip, pytest, python benchmarks/...) are not checked.
 """
@@ -145,7 +145,7 @@ def test_python_snippet_runs(where, code, tmp_path):
 
 
 def _sweep(study, horizon, out, capsys):
-    code = main(["sweep", study, "--horizon", horizon, "--out", out, "--quiet"])
+    code = main(["sweep", study, "--horizon", horizon, "--chunk", "8", "--out", out, "--quiet"])  # the shared 8-lane program
     return code, capsys.readouterr().err
 
 
@@ -162,9 +162,9 @@ EXAMPLES = sorted(glob.glob(os.path.join(REPO, "studies", "*.toml")))
 
 @pytest.mark.parametrize("path", EXAMPLES, ids=[os.path.basename(p) for p in EXAMPLES])
 def test_example_study_file_runs(path, tmp_path, capsys):
-    """Each file as written, over 0.01 s, in chunks of 16 lanes: every file then shares one compiled
+    """Each file as written, over 0.01 s, in chunks of 8 lanes: every file then shares one compiled
     program per scheme (a program's lane count is part of it) instead of compiling its own."""
-    code = main(["sweep", path, "--horizon", "0.01", "--chunk", "16", "--out", str(tmp_path / "out"), "--quiet"])
+    code = main(["sweep", path, "--horizon", "0.01", "--chunk", "8", "--out", str(tmp_path / "out"), "--quiet"])
     err = capsys.readouterr().err
     assert code == 0, f"{os.path.relpath(path, REPO)}: {err}"
 
@@ -177,7 +177,7 @@ SCRIPT_ARGS = {"tuning.py": ["--scheme", "rk4", "--iterations", "1"]}  # RK4's s
 @pytest.mark.parametrize("path", FRONTIERS, ids=[os.path.basename(p) for p in FRONTIERS])
 def test_example_frontier_file_runs(path, tmp_path, capsys):
     """A study file with a [frontier] table also runs as `blfdsc frontier` (short horizon, coarse scan)."""
-    code = main(["frontier", path, "--horizon", "0.01", "--scan", "3", "--tol", "0.2", "--chunk", "16", "--quiet",
+    code = main(["frontier", path, "--horizon", "0.01", "--scan", "3", "--tol", "0.2", "--chunk", "8", "--quiet",
                  "--out", str(tmp_path / "fr")])
     assert code == 0, f"{os.path.relpath(path, REPO)}: {capsys.readouterr().err}"
     assert (tmp_path / "fr" / "frontier.nc").exists()

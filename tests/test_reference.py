@@ -83,12 +83,11 @@ def test_measured_bounds_match_reference():
     assert abs(float(j["max_abs_theta"] if "max_abs_theta" in j else j["max_abs_pitch"]) - float(m["max_abs_theta"])) < 1e-3
 
 
-def test_filter_escape_time_matches_reference():
-    """Paper gains on the helix: (11) escapes at t ≈ 0.08067 s (all scipy methods agree to 1e-9)."""
-    params = dict(ref.PAPER, theta0=0.3)
-    r = ref.reference_rollout(params, "helix", 0.2, t_eval=np.linspace(0, 0.2, 201), method="LSODA")
-    assert r["status"] == "auxiliary filter escaped"
-    j = bj.rollout(_api(params), preset="paper", reference="helix", horizon=0.2, dt=2.5e-5)
+def test_filter_escape_time_matches_reference(escape_reference):
+    """k_zeta = 1 on the involute: (11) escapes at t ~ 1.739 s (the independent reference)."""
+    from conftest import ESCAPE_CASE
+
+    j = bj.rollout(ESCAPE_CASE, preset="paper", reference="involute", horizon=2.0, dt=2.5e-5)
     assert bool(j["filter_escaped"]) and bj.STATUS[int(j["status"])] == "filter_escaped"
     # detected at the first step point past the blow-up: within two steps of the reference's time
-    assert abs(float(j["t_filter_escaped"]) - float(r["t_event"])) <= 2 * 2.5e-5
+    assert abs(float(j["t_filter_escaped"]) - escape_reference) <= 2 * 2.5e-5

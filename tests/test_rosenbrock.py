@@ -128,21 +128,31 @@ def test_step_matches_untransformed_form(tab):
 # ------------------------------------------------------------ convergence
 
 
+_RUNS = {}
+
+
 def _fixed_step_run(tab, f, t0, y0, t1, n, embedded=False, theta=None, Y=None):
-    """n equal steps; returns y(t1) and (if theta) the max dense-output error vs Y."""
-    h = (t1 - t0) / n
+    """n equal steps; returns y(t1) and (if theta) the max dense-output error vs Y.  The step count,
+    the times and theta are traced: one compilation serves every n of a convergence test."""
+    key = (id(tab), f, Y, embedded, theta is None)
+    if key not in _RUNS:
+        def run(y0, t0, t1, n, theta):
+            h = (t1 - t0) / n
 
-    def body(k, carry):
-        y, derr = carry
-        t = t0 + k * h
-        fy, J, ft = _derivs(f, t, y)
-        y_new, err, dense = R.step(tab, f, t, y, h, ft, R.dense_solver(J, h, tab.gamma), f0=fy)
-        if theta is not None:
-            yd = R.interpolate(tab, dense, y, y_new, theta)
-            derr = jnp.maximum(derr, jnp.max(jnp.abs(yd - Y(t + theta * h))))
-        return (y_new - err if embedded else y_new), derr
+            def body(k, carry):
+                y, derr = carry
+                t = t0 + k * h
+                fy, J, ft = _derivs(f, t, y)
+                y_new, err, dense = R.step(tab, f, t, y, h, ft, R.dense_solver(J, h, tab.gamma), f0=fy)
+                if Y is not None:
+                    yd = R.interpolate(tab, dense, y, y_new, theta)
+                    derr = jnp.maximum(derr, jnp.max(jnp.abs(yd - Y(t + theta * h))))
+                return (y_new - err if embedded else y_new), derr
 
-    return jax.jit(lambda y0: jax.lax.fori_loop(0, n, body, (y0, 0.0)))(y0)
+            return jax.lax.fori_loop(0, n, body, (y0, jnp.zeros((), y0.dtype)))
+
+        _RUNS[key] = jax.jit(run)
+    return _RUNS[key](y0, t0, t1, jnp.int32(n), 0.0 if theta is None else theta)
 
 
 @pytest.mark.parametrize("tab", ALL, ids=ids)
