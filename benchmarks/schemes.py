@@ -156,6 +156,7 @@ def _turnaround(pl):
     work = tempfile.mkdtemp(prefix="blfdsc-bench-out-")
     env = dict(os.environ, JAX_COMPILATION_CACHE_DIR=cache)
     env.pop("BLFDSC_NO_CACHE", None)
+    env.pop("JAX_ENABLE_COMPILATION_CACHE", None)  # the driver's measuring env turns JAX's cache off
     env.pop("XLA_FLAGS", None)  # the CLI picks its own devices (one per core)
     out = {"cache_dir": "a fresh temporary directory"}
     try:

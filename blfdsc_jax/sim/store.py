@@ -15,8 +15,9 @@ versions, the backend, JAX's 64-bit mode, the program's static settings
 (:class:`~blfdsc_jax.sim.config.Program`, the reference by its built-in name) and the shapes and
 dtypes of its arguments.  Only programs of built-in references on one device are stored (a user's
 reference function has no stable identity; a multi-device program is traced once per sweep
-process, where it is amortised over the run).  ``BLFDSC_NO_CACHE=1`` turns the store off with the
-compilation cache; without the ``flatbuffers`` package (``jax.export``'s serializer) it is off too.
+process, where it is amortised over the run).  The store is off whenever JAX's compilation cache
+is (``BLFDSC_NO_CACHE=1``, or ``JAX_ENABLE_COMPILATION_CACHE=false``), and without the
+``flatbuffers`` package (``jax.export``'s serializer).
 Writes are atomic (a temporary file renamed into place), so processes may share the directory; an
 unreadable entry is replaced; at most :data:`MAX_ENTRIES` are kept (the least recently used go).
 
@@ -53,7 +54,7 @@ def directory() -> str | None:
     from .. import cache
 
     base = cache.directory()
-    if base is None or os.environ.get("BLFDSC_NO_CACHE", "").strip() not in ("", "0"):
+    if base is None or not jax.config.jax_enable_compilation_cache:  # off with the compilation cache
         return None
     try:
         import flatbuffers  # noqa: F401  (jax.export's serializer)
