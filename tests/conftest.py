@@ -8,7 +8,8 @@ import pytest
 
 # A cold, private compilation cache for this session (blfdsc_jax.cache), set before the package is
 # imported; subprocesses inherit it, so a program compiled by one test is loaded by the next.
-if "BLFDSC_TEST_KEEP_CACHE" not in os.environ:
+# pytest-xdist workers inherit the controller's (one cache for the whole run).
+if "BLFDSC_TEST_KEEP_CACHE" not in os.environ and "PYTEST_XDIST_WORKER" not in os.environ:
     os.environ["JAX_COMPILATION_CACHE_DIR"] = tempfile.mkdtemp(prefix="blfdsc-test-jax-cache-")
     atexit.register(shutil.rmtree, os.environ["JAX_COMPILATION_CACHE_DIR"], True)
 

@@ -136,9 +136,19 @@ def test_command_line_parses(where, args, tmp_path, monkeypatch, capsys):
         assert code == 0, f"{where}: blfdsc {args}: {err}"
 
 
+def _env():
+    """A fresh interpreter's environment: this checkout first on the path, and the session's two host
+    devices (as the CLI has on this project's 2-core machines): JAX's compilation cache keys a
+    program by the process's device count too, so the programs the session compiled are loaded."""
+    import jax
+
+    return dict(os.environ, PYTHONPATH=REPO + os.pathsep + os.environ.get("PYTHONPATH", ""),
+                JAX_NUM_CPU_DEVICES=str(jax.local_device_count()))
+
+
 @pytest.mark.parametrize("where,code", _blocks("python"), ids=[w for w, _ in _blocks("python")])
 def test_python_snippet_runs(where, code, tmp_path):
-    env = dict(os.environ, PYTHONPATH=REPO + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    env = _env()
     proc = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, env=env, capture_output=True, text=True,
                           timeout=600)
     assert proc.returncode == 0, f"{where}:\n{proc.stderr[-3000:]}"
@@ -188,8 +198,7 @@ def test_study_script_runs(path, tmp_path):
     """Every script in studies/ runs (short horizon, output in a temporary directory)."""
     args = SCRIPT_ARGS.get(os.path.basename(path), [])
     proc = subprocess.run([sys.executable, path, "--horizon", "0.05", *args, "--out", str(tmp_path / "o")], cwd=tmp_path,
-                          capture_output=True, text=True, timeout=600,
-                          env=dict(os.environ, PYTHONPATH=REPO + os.pathsep + os.environ.get("PYTHONPATH", "")))
+                          capture_output=True, text=True, timeout=600, env=_env())
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert os.listdir(tmp_path / "o")
 
@@ -202,8 +211,7 @@ def test_study_script_never_replaces_a_file_it_did_not_write(path, tmp_path):
     name = os.path.basename(path).replace(".py", ".json")  # the very name the script writes
     (out / name).write_text("my notes")
     proc = subprocess.run([sys.executable, path, "--horizon", "0.05", "--out", str(out)], cwd=tmp_path,
-                          capture_output=True, text=True, timeout=300,
-                          env=dict(os.environ, PYTHONPATH=REPO + os.pathsep + os.environ.get("PYTHONPATH", "")))
+                          capture_output=True, text=True, timeout=300, env=_env())
     err = proc.stderr.strip().splitlines()
     assert proc.returncode == 2 and len(err) == 1 and "error:" in err[0], proc.stderr[-2000:]
     assert (out / name).read_text() == "my notes" and sorted(os.listdir(out)) == [name]
