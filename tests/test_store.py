@@ -101,3 +101,17 @@ def test_no_cache_turns_the_store_off(tmp_path):
     env = dict(os.environ, BLFDSC_NO_CACHE="1", JAX_COMPILATION_CACHE_DIR=str(tmp_path / "c"))
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True).stdout
     assert out.split() == ["None", "None", "False"]
+
+
+def test_a_program_export_refuses_runs_as_a_plain_jit_unstored(folder):
+    """A host callback cannot be serialized: the function still runs (plain jit), nothing is written."""
+    def with_callback(c: Pair, k):
+        twice = jax.pure_callback(lambda a: np.asarray(a) * 2.0, jax.ShapeDtypeStruct(c.a.shape, c.a.dtype), c.a)
+        return {"twice": twice, "k": k + 1.0}
+
+    f = store.StoredFunction(lambda: with_callback, "cb", "v=1")
+    for _ in range(2):
+        out = f(Pair(jnp.arange(3.0), jnp.ones(3)), jnp.asarray(0.5))
+        np.testing.assert_array_equal(np.asarray(out["twice"]), [0.0, 2.0, 4.0])
+        assert float(out["k"]) == 1.5
+    assert not folder.exists() or not os.listdir(folder)

@@ -20,6 +20,8 @@ is (``BLFDSC_NO_CACHE=1``, or ``JAX_ENABLE_COMPILATION_CACHE=false``), and witho
 ``flatbuffers`` package (``jax.export``'s serializer).
 Writes are atomic (a temporary file renamed into place), so processes may share the directory; an
 unreadable entry is replaced; at most :data:`MAX_ENTRIES` are kept (the least recently used go).
+Entries are pickles: the directory is trusted as the compilation cache's is (it holds executable
+code either way).  A program ``jax.export`` refuses runs as a plain ``jax.jit``, unstored.
 
 Calling a stored program runs the same StableHLO that ``jax.jit`` would compile for the function
 (``tests/test_store.py`` checks bit-identical results), wrapped in a ``jax.jit`` of its own.
@@ -106,11 +108,10 @@ class StoredFunction:
             return self._jit(*args)
         leaves, in_tree = jax.tree_util.tree_flatten(args)
         avals = tuple(_aval(x) for x in leaves)
-        hit = self._calls.get((in_tree, avals))
-        if hit is None:
-            hit = self._calls[(in_tree, avals)] = self._build(args, leaves, in_tree, avals)
-        call, out_tree = hit
-        return jax.tree_util.tree_unflatten(out_tree, call(*leaves))
+        run = self._calls.get((in_tree, avals))
+        if run is None:
+            run = self._calls[(in_tree, avals)] = self._build(args, leaves, in_tree, avals)
+        return run(*leaves)
 
     def lower(self, *args):
         """``jax.jit(fn).lower(*args)`` (not through the store: what a cold compile costs)."""
@@ -134,18 +135,23 @@ class StoredFunction:
         return hashlib.sha256(text.encode()).hexdigest()[:40]
 
     def _build(self, args, leaves, in_tree, avals):
+        """The callable (flat leaves -> output pytree) for one argument structure and shapes."""
         from jax import export
 
         donate = self._donated_leaves(args)
-        folder = self._folder
-        path = os.path.join(folder, f"{self._name}-{self._key(in_tree, avals)}.jaxprog")
+        path = os.path.join(self._folder, f"{self._name}-{self._key(in_tree, avals)}.jaxprog")
+
+        def calling(exp, out_tree):
+            call = jax.jit(exp.call, donate_argnums=donate)
+            return lambda *xs: jax.tree_util.tree_unflatten(out_tree, call(*xs))
+
         if os.path.exists(path):
             try:
                 with open(path, "rb") as fh:
                     blob, out_tree = pickle.load(fh)
-                exp = export.deserialize(bytearray(blob))
+                run = calling(export.deserialize(bytearray(blob)), out_tree)
                 os.utime(path)  # least recently used goes first
-                return jax.jit(exp.call, donate_argnums=donate), out_tree
+                return run
             except Exception:  # a truncated or foreign file: export again and replace it
                 pass
         fn, out = self._make(), {}
@@ -155,21 +161,37 @@ class StoredFunction:
             ys, out["tree"] = jax.tree_util.tree_flatten(res)
             return ys
 
-        exp = export.export(jax.jit(flat))(*[jax.ShapeDtypeStruct(s, d, weak_type=w) for s, d, w in avals])
-        _write(folder, path, pickle.dumps((exp.serialize(), out["tree"])))
-        return jax.jit(exp.call, donate_argnums=donate), out["tree"]
+        try:
+            exp = export.export(jax.jit(flat))(*[jax.ShapeDtypeStruct(s, d, weak_type=w) for s, d, w in avals])
+            blob = exp.serialize()
+        except Exception:  # a program jax.export refuses (e.g. a custom call it does not guarantee)
+            jitted = jax.jit(flat, donate_argnums=donate)  # run it as a plain jit, not stored
+
+            def run(*xs):
+                ys = jitted(*xs)  # its trace sets out["tree"]
+                return jax.tree_util.tree_unflatten(out["tree"], ys)
+
+            return run
+        _write(self._folder, path, pickle.dumps((blob, out["tree"])))
+        return calling(exp, out["tree"])
 
 
 def _write(folder: str, path: str, data: bytes) -> None:
+    tmp = None
     try:
         os.makedirs(folder, exist_ok=True)
         fd, tmp = tempfile.mkstemp(dir=folder, prefix=".tmp-")
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
         os.replace(tmp, path)
+        tmp = None
         entries = sorted((e for e in os.scandir(folder) if e.name.endswith(".jaxprog")),
                          key=lambda e: e.stat().st_mtime)
         for e in entries[:-MAX_ENTRIES]:
             os.unlink(e.path)
     except OSError:  # a read-only or full disk: run without storing
-        pass
+        if tmp is not None:
+            try:
+                os.unlink(tmp)
+            except OSError:
+                pass
