@@ -9,6 +9,7 @@ exit code 2, no traceback.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from typing import Sequence
 
@@ -43,8 +44,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         print("blfdsc: interrupted", file=sys.stderr)
         return 130
     except BrokenPipeError:  # `blfdsc simulate --json | head`: the reader left; nothing to report
-        import os
-
         try:  # Python's own flush of the dead pipe at exit would print a traceback-like warning
             os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         except OSError:

@@ -284,9 +284,7 @@ def _pitch_error_fn(reference: str, ndim: int):
         return fn
 
     key = store.reference_key(ref)
-    if key is None or store.directory() is None:
-        return jax.jit(make())
-    return store.StoredFunction(make, "pitch_error", f"reference={key},ndim={ndim}")
+    return store.jit(make, "pitch_error", None if key is None else f"reference={key},ndim={ndim}")
 
 
 def validate_single(values: Mapping[str, np.ndarray], reference="involute") -> None:

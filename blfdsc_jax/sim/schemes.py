@@ -43,20 +43,17 @@ def compiled(prog: Program, devices: tuple | None = None):
     """
     if isinstance(prog, SimConfig):
         prog = prog.program
-    key = store.program_key(prog)
-    if (devices is None or len(devices) <= 1) and key is not None and store.directory() is not None:
+    if devices is None or len(devices) <= 1:
         # built lazily: a program loaded from the store needs none of its Python functions
-        fns = functools.cache(lambda: batch_functions(prog))
-        return (store.StoredFunction(lambda: fns()[0], "init", key),
-                store.StoredFunction(lambda: fns()[1], "advance", key, donate=(0,)),
-                store.StoredFunction(lambda: fns()[2], "finalize", key))
-    v_init, v_adv, v_fin = batch_functions(prog)
-    if devices is not None and len(devices) > 1:
-        from jax.sharding import PartitionSpec as PS
+        fns, key = functools.cache(lambda: batch_functions(prog)), store.program_key(prog)
+        return (store.jit(lambda: fns()[0], "init", key), store.jit(lambda: fns()[1], "advance", key, donate=(0,)),
+                store.jit(lambda: fns()[2], "finalize", key))
+    from jax.sharding import PartitionSpec as PS
 
-        m = mesh(devices)
-        lanes, rep = PS("lanes"), PS()
-        v_init = jax.shard_map(v_init, mesh=m, in_specs=(lanes, rep), out_specs=lanes)
-        v_adv = jax.shard_map(v_adv, mesh=m, in_specs=(lanes, lanes, rep, rep, rep), out_specs=lanes)
-        v_fin = jax.shard_map(v_fin, mesh=m, in_specs=(lanes, lanes, rep), out_specs=lanes)
+    v_init, v_adv, v_fin = batch_functions(prog)
+    m = mesh(devices)
+    lanes, rep = PS("lanes"), PS()
+    v_init = jax.shard_map(v_init, mesh=m, in_specs=(lanes, rep), out_specs=lanes)
+    v_adv = jax.shard_map(v_adv, mesh=m, in_specs=(lanes, lanes, rep, rep, rep), out_specs=lanes)
+    v_fin = jax.shard_map(v_fin, mesh=m, in_specs=(lanes, lanes, rep), out_specs=lanes)
     return jax.jit(v_init), jax.jit(v_adv, donate_argnums=0), jax.jit(v_fin)

@@ -77,10 +77,7 @@ def compiled_sensitivity(prog: Program):
 
         return with_tangent
 
-    key = store.program_key(prog)
-    if key is None or store.directory() is None:
-        return jax.jit(make())
-    return store.StoredFunction(make, "sensitivity", key)  # a new process loads it, untraced
+    return store.jit(make, "sensitivity", store.program_key(prog))  # a new process loads it, untraced
 
 
 def direction(p: P.Params, name: str) -> P.Params:

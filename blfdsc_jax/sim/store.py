@@ -90,6 +90,14 @@ def _aval(leaf):
     return (tuple(a.shape), str(a.dtype), bool(getattr(a, "weak_type", False)))
 
 
+def jit(make, name: str, static_key: str | None, donate: tuple = ()):
+    """``jax.jit`` of ``make()``, through the store when ``static_key`` names the program (None: a
+    program that cannot be stored, e.g. of a user reference; then it is a plain ``jax.jit``)."""
+    if static_key is None:
+        return jax.jit(make(), donate_argnums=tuple(donate))
+    return StoredFunction(make, name, static_key, donate)
+
+
 class StoredFunction:
     """``make()``'s function jit-compiled per argument shapes, its traced program kept in the store
     under ``name`` + ``static_key``; ``donate``: positional arguments whose buffers may be reused
