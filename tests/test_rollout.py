@@ -29,14 +29,15 @@ def _same(a, b):
 
 
 def test_batched_equals_single_lane():
-    """A lane's numbers do not depend on its batch beyond round-off (sizes 1, 4 and 512 below, one
-    device): XLA vectorises a lane axis of 4 differently from one of 512 (and a single lane not at
-    all), which reorders no arithmetic but may contract a multiply-add differently (measured
-    ~1e-15 of each quantity over these 2000 steps; 1e-12 leaves a margin for the stiff loop)."""
+    """A lane's numbers do not depend on its batch beyond round-off (1, 3 and 16 lanes below, one
+    device; 3 run as the 8-lane bucket): XLA vectorises a lane axis of 8 differently from one of 16
+    (and a single lane not at all), which reorders no arithmetic but may contract a multiply-add
+    differently (measured ~1e-15 of each quantity over these 2000 steps, also at 512 lanes; 1e-12
+    leaves a margin for the stiff loop).  16 lanes on one device is test_devices.py's program."""
     kz = np.array([4.0, 7.0, 10.0])
     th = np.array([0.3, 1.2, -0.4])
     batch = bj.rollout({"k_zeta": kz, "theta0": th}, devices=1, **SHORT)
-    big = bj.rollout({"k_zeta": np.resize(kz, 512), "theta0": np.resize(th, 512)}, devices=1, **SHORT)
+    big = bj.rollout({"k_zeta": np.resize(kz, 16), "theta0": np.resize(th, 16)}, devices=1, **SHORT)
     _same({k: v[:3] for k, v in big.items()}, batch)
     assert batch["final_position_error"].shape == (3,)
     assert batch["final_zeta"].shape == (3, 3)
@@ -89,10 +90,17 @@ def test_rk4_blowup_is_reported_as_numerical_not_controller_failure():
 
 
 def test_filter_escape_detected_with_printed_reference():
-    r = bj.rollout({"theta0": 0.0}, reference="involute_printed", horizon=0.1)
+    """The printed y_d (ẏ_d(0) = −5) makes the filter (11) escape at t ≈ 0.0228 s; the trajectory is
+    kept up to the event and NaN after it.  (Recorded, and at the CLI test's horizon: the same
+    compiled program as test_cli_simulate.py's ESCAPE run.)"""
+    r = bj.rollout({"theta0": 0.0}, reference="involute_printed", horizon=0.05, record=True)
     assert bool(r["filter_escaped"])
     assert STATUS[int(r["status"])] == "filter_escaped"
-    assert 0.0 < float(r["t_filter_escaped"]) < 0.05
+    t_esc = float(r["t_filter_escaped"])
+    assert 0.0 < t_esc < 0.05
+    kept = np.isfinite(r.t)
+    assert kept[0] and not kept[-1] and np.all(r.t[kept] <= t_esc)
+    assert np.all(np.isfinite(r.trajectory.zeta[kept])) and np.all(np.isnan(r.trajectory.zeta[~kept]))
 
 
 def test_invalid_lanes_are_masked_not_raised():
@@ -134,6 +142,23 @@ def test_recorded_trajectory_and_signals():
     np.testing.assert_allclose(r.trajectory.zeta[-1], r["final_zeta"])
     sig = trajectory_signals(r)
     np.testing.assert_allclose(sig["eta_d"][0], r.trajectory.eta_c[0])  # η_c(0) = η_d(0)
+    # one compiled program for every sampling up to 1,024 samples (the buffer's length is static,
+    # the count is not): the default 1,001 samples and these 21 are the same program
+    every = bj.rollout(record=True, record_every=0.0025, horizon=0.05, dt=5e-5)  # 1,000 steps: a sample every 50
+    assert every.t.shape == (21,)
+    np.testing.assert_allclose(every.t, r.t, atol=1e-12)
+    default = bj.rollout(record=True, **SHORT)
+    assert default.t.shape == (1001,) and np.isfinite(default.t).all()
+    np.testing.assert_allclose(default.trajectory.zeta[::50], r.trajectory.zeta, rtol=0, atol=1e-15)
+
+
+def test_record_buffer_lengths():
+    from blfdsc_jax.sim.config import make_config, record_buffer
+
+    assert [record_buffer(n) for n in (0, 1, 21, 1001, 1024, 1025, 5001)] == [0, 1024, 1024, 1024, 1024, 2048, 8192]
+    prog = lambda **kw: make_config(horizon=1.0, record=True, **kw).program  # noqa: E731
+    assert prog() == prog(record_every=0.1) == prog(record_every=1e-3) != prog(record_every=1e-4)
+    assert make_config(horizon=1.0).program.n_record == 0
 
 
 @pytest.mark.parametrize("bad,match", [({"mass": -1.0}, "mass must be > 0"), ({"nope": 1.0}, "unknown parameter"),

@@ -84,7 +84,7 @@ def batch_functions(prog: Program):
         return h, stall
 
     def init(p: P.Params, tm: Timing) -> Carry:
-        x0, k1, acc, rec = jax.vmap(lambda p: initial(p, ref, dtype, 0.75 * tm.horizon, prog.n_record))(p)
+        x0, k1, acc, rec = jax.vmap(lambda p: initial(p, ref, dtype, 0.75 * tm.horizon, prog.n_record, tm.n_record))(p)
         n_lanes = acc.alive.shape[0]
         ctl = StepControl(t=jnp.zeros((1,), dtype), n=jnp.zeros((1,), jnp.int32), h_last=jnp.zeros((1,), dtype),
                           h_min=jnp.full((1,), jnp.inf, dtype), h_stab=jnp.full((n_lanes,), jnp.inf, dtype),

@@ -59,6 +59,18 @@ reported ``numerically_unresolved`` (``stalled``), instead of running for ever."
 RECORD_SAMPLES = 1001
 """Trajectory samples kept by ``record=True`` unless ``record_every`` is given: the horizon in 1000
 intervals (a fixed count keeps one compiled program for every horizon)."""
+RECORD_BUFFER_MIN = 1024
+"""Smallest trajectory buffer (slots) of a compiled program; larger ones are powers of two."""
+
+
+def record_buffer(n: int) -> int:
+    """The compiled buffer length for ``n`` wanted samples (0: none): at least
+    :data:`RECORD_BUFFER_MIN`, else the next power of two, so that one program serves every
+    ``record_every`` up to that many samples (the buffer's length is static, the count traced)."""
+    if n <= 0:
+        return 0
+    return max(RECORD_BUFFER_MIN, 1 << (int(n) - 1).bit_length())
+
 
 
 @dataclass(frozen=True)
@@ -76,7 +88,7 @@ class Program:
     dtype: str
     unroll: int
     safety: float
-    n_record: int  # 0: no trajectory
+    n_record: int  # trajectory buffer slots (record_buffer); 0: no trajectory
 
 
 class Timing(NamedTuple):
@@ -91,6 +103,7 @@ class Timing(NamedTuple):
     sample_dt: Any  # s: stiff scheme, spacing of the metric samples
     n_samples: Any  # int32: the last sample index (the grid is min(j sample_dt, horizon), j = 0..n)
     adaptive: Any  # bool: stiff scheme, adaptive steps (dt = "auto") rather than fixed ones
+    n_record: Any  # int32: trajectory samples wanted (0 when not recording; <= Program.n_record)
 
 
 @dataclass(frozen=True)
@@ -218,7 +231,8 @@ class SimConfig:
         """The static part.  The stiff scheme's adaptive and fixed steps are one program (the choice
         is traced, :attr:`Timing.adaptive`): a few selects per attempt, one compilation fewer."""
         return Program(scheme=self.scheme, auto=self.auto and not self.stiff, reference=self.reference, block=self.block,
-                       dtype=self.dtype, unroll=int(self.unroll), safety=float(self.safety), n_record=self.n_record)
+                       dtype=self.dtype, unroll=int(self.unroll), safety=float(self.safety),
+                       n_record=record_buffer(self.n_record))
 
     def timing(self) -> Timing:
         """The run-time numbers of this config, as arrays of its dtype (int32 for counts)."""
@@ -227,7 +241,7 @@ class SimConfig:
         i = lambda v: jnp.asarray(v, jnp.int32)  # noqa: E731
         dt, n = (self.dt_max, 0) if self.auto else (self.step, self.n_steps)
         return Timing(f(self.horizon), f(dt), i(n), f(self.record_spacing), f(self.rtol), f(self.atol),
-                      f(self.sample_dt), i(self.n_samples), jnp.asarray(self.stiff and self.auto))
+                      f(self.sample_dt), i(self.n_samples), jnp.asarray(self.stiff and self.auto), i(self.n_record))
 
     def _fixed(self, what):
         if self.auto:

@@ -41,7 +41,7 @@ def lane_functions(prog: Program):
         return 0.75 * tm.horizon  # RMS error over the last quarter of the horizon
 
     def init(p: P.Params, tm: Timing) -> Carry:
-        x0, k1, acc, rec = initial(p, ref, dtype, t_avg_from(tm), prog.n_record)
+        x0, k1, acc, rec = initial(p, ref, dtype, t_avg_from(tm), prog.n_record, tm.n_record)
         return Carry(x0, k1, acc, rec)
 
     def advance(carry: Carry, p: P.Params, tm: Timing, b_start, b_stop) -> Carry:

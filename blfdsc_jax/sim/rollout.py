@@ -151,8 +151,9 @@ def run_flat(flat: Mapping[str, np.ndarray], cfg: SimConfig, progress: Callable 
     out = mask_invalid(jax.tree_util.tree_map(lambda a: np.asarray(a)[:n_lanes], out),
                        invalid_reasons({k: np.asarray(v)[:n_lanes] for k, v in flat.items()}, cfg.reference))
     if rec is not None:
-        rec = (np.asarray(rec.t)[:n_lanes],
-               State(*(np.stack([np.asarray(c)[:n_lanes] for c in v], axis=-1) for v in rec.x)))
+        k = cfg.n_record  # the buffer may be longer (config.record_buffer): its tail is never written
+        rec = (np.asarray(rec.t)[:n_lanes, :k],
+               State(*(np.stack([np.asarray(c)[:n_lanes, :k] for c in v], axis=-1) for v in rec.x)))
     return out, rec
 
 

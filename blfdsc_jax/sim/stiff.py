@@ -145,7 +145,7 @@ def lane_functions(prog: Program):
         return jnp.minimum(j.astype(dtype) * tm.sample_dt, tm.horizon)
 
     def init(p: P.Params, tm: Timing) -> Carry:
-        x0, _, acc, rec = initial(p, ref, dtype, 0.75 * tm.horizon, prog.n_record)
+        x0, _, acc, rec = initial(p, ref, dtype, 0.75 * tm.horizon, prog.n_record, tm.n_record)
         c = lambda v: jnp.asarray(v, dtype)  # noqa: E731
         h0 = jnp.where(tm.adaptive, jnp.minimum(tm.dt, H_START), tm.dt)
         ctl = StiffControl(t=c(0.0), h=h0, h_acc=c(0.0), e_acc=c(1.0), rejected=jnp.asarray(False),
