@@ -311,6 +311,8 @@ def worker_paper(a):
     if a.scheme != "rk4":  # the stiff scheme: adaptive at (rtol, atol), or fixed steps of a.dt s
         kw = {"scheme": a.scheme, "rtol": a.rtol, "atol": a.atol,
               "dt": "auto" if a.dt in ("auto", "fixed") else float(a.dt)}
+        if getattr(a, "sample_dt", None) is not None:  # the metric sampling's spacing (default 1e-3 s)
+            kw["sample_dt"] = a.sample_dt
     else:
         kw = {"dt": "auto"} if a.dt == "auto" else {"dt": DT}
     t0 = time.perf_counter()

@@ -25,7 +25,7 @@ from .harness import REPO, log, run_worker, section, write_json
 from .plan import T_FULL
 
 ACCURACIES = {"1e-6": 1e-6, "1e-10": 1e-10}  # m, the two accuracy tiers of issue 11
-STIFF_LADDER = [(1e-5, 1e-7), (1e-6, 1e-8), (1e-7, 1e-9), (1e-8, 1e-10), (1e-9, 1e-11)]  # (rtol, atol)
+STIFF_LADDER = [(1e-4, 1e-6), (1e-5, 1e-7), (1e-6, 1e-8), (1e-7, 1e-9), (1e-8, 1e-10), (1e-9, 1e-11)]  # (rtol, atol)
 DFX_LADDER = [1e-6, 1e-8, 1e-10]
 TARGETS = {"x_lsoda": 50.0, "x_rk4_auto_1e-6": 20.0, "x_rk4_auto_1e-10": 8.0, "x_diffrax": 10.0,
            "default_study_x_auto": 4.0, "simulate_warm_s": 3.0, "sweep_x_plain_warm": 1.5, "sweep_x_plain_cold": 1.0}
@@ -63,7 +63,13 @@ def _stiff_rows(pl, zref):
         log(f"  stiff rtol={rtol:g} atol={atol:g}, 2 devices: {r['n_steps']} steps ({r['n_rejected']} rejected), "
             f"err {r['err']}, {r['s_per_10s_rollout'] * 1e3:.3g} ms per 10-s rollout, resolved {r['resolved']}")
     one = []
-    for tier, r in _tier(rows).items():  # the matched rows again on one device
+    for tier, r in _tier(rows).items():  # the matched rows again: on one device, and without the sampling
+        if r is not None and "steps_only_s_per_10s_rollout" not in r:
+            x = run_worker("paper", host_devices=2, devices=2, dt="auto", B=pl["B"], horizon=pl["T"], scheme="stiff",
+                           rtol=r["rtol"], atol=r["atol"], sample_dt=pl["T"], timeout=1500)
+            if "error" not in x:  # the same steps, the metrics sampled at t = 0 and the horizon only
+                r["steps_only_s_per_10s_rollout"] = x["s_per_10s_rollout"]
+                log(f"  stiff rtol={r['rtol']:g}, 2 devices, no sampling: {x['s_per_10s_rollout'] * 1e3:.3g} ms")
         if r is not None and all((r["rtol"], 1) != (x["rtol"], x["devices"]) for x in one):
             x = run_worker("paper", host_devices=1, devices=1, dt="auto", B=pl["B"], horizon=pl["T"], scheme="stiff",
                            rtol=r["rtol"], atol=r["atol"], timeout=1500)
@@ -193,13 +199,17 @@ def _turnaround(pl):
                 r["x_plain"] = plain["process_wall_s"] / r["wall_s"]
         if pl["study"]:
             rows = []
-            for label, extra in (("dt auto", ["--dt", "auto"]), ("stiff", ["--scheme", "stiff"])):
-                wall, cp = _timed(project.cli_command("sweep", os.path.join(REPO, "studies", "default.toml"), *extra,
-                                                      "--out", os.path.join(work, label.replace(" ", "_"))), env)
-                cells = next((ln for ln in cp.stdout.splitlines() if ln.startswith("cells: ")), "")
-                rows.append({"mode": label, "wall_s": wall, "rc": cp.returncode, "cells": cells[7:],
-                             "stderr_tail": "" if cp.returncode == 0 else cp.stderr[-2000:]})
-                log(f"  default study, {label}: {wall:.1f} s (rc {cp.returncode}); {cells}")
+            for temp in ("cold", "warm"):  # the first run of each mode compiles, the second loads
+                for label, extra in (("dt auto", ["--dt", "auto"]), ("stiff", ["--scheme", "stiff"])):
+                    d = os.path.join(work, f"{label.replace(' ', '_')}-{temp}")
+                    wall, cp = _timed(project.cli_command("sweep", os.path.join(REPO, "studies", "default.toml"),
+                                                          *extra, "--out", d), env)
+                    cells = next((ln for ln in cp.stdout.splitlines() if ln.startswith("cells: ")), "")
+                    times = next((ln for ln in cp.stderr.splitlines() + cp.stdout.splitlines()
+                                  if ln.startswith("time: ")), "")
+                    rows.append({"mode": label, "cache": temp, "wall_s": wall, "rc": cp.returncode, "cells": cells[7:],
+                                 "phases": times[6:], "stderr_tail": "" if cp.returncode == 0 else cp.stderr[-2000:]})
+                    log(f"  default study, {label}, {temp} cache: {wall:.1f} s (rc {cp.returncode}); {cells}; {times}")
             out["default_study"] = rows
     finally:
         shutil.rmtree(cache, ignore_errors=True)
@@ -221,8 +231,11 @@ def run_section(args, R, out_dir):
     if args.resume and os.path.exists(partial):  # sections of an interrupted run of the same plan
         with open(partial) as fh:
             old = json.load(fh)
-        if old.get("schemes_plan") == json.loads(json.dumps(pl)):
-            done = {k: v for k, v in old.items() if k not in (args.redo or [])}
+        then, now = old.get("schemes_plan") or {}, json.loads(json.dumps(pl))
+        same = [k for k in SECTIONS if all(then.get(x) == now.get(x) for x in SECTION_PLAN[k])]
+        if same:  # a section is reused when the plan entries it depends on are unchanged
+            done = {k: v for k, v in old.items() if k not in (args.redo or []) and (k not in SECTIONS or k in same)
+                    and not (k == "stiff_1dev" and "stiff" not in same)}
             rev_then = old.get("section_revision", {})
             R["section_revision"] = {k: rev_then.get(k, _rev(old)) for k in SECTIONS if k in done}
             log(f"  resuming: sections {[k for k in SECTIONS if k in done]} from {partial}")
@@ -252,6 +265,10 @@ def _rev(R) -> str:
 
 
 SECTIONS = ("stiff", "rk4_auto", "scipy", "diffrax", "turnaround", "sensitivity")
+SECTION_PLAN = {"stiff": ("B", "T", "ladder"), "rk4_auto": ("B", "T", "auto"), "scipy": ("T", "scipy_ladder"),
+                "diffrax": ("T", "dfx_B", "dfx_ladder"), "turnaround": ("sweep_cells", "study"),
+                "sensitivity": ("sens_B", "sens_T")}
+"""The plan entries each section's rows depend on (``--resume`` reuses a section whose entries match)."""
 
 
 def compare(R):
@@ -265,18 +282,48 @@ def compare(R):
             out[tier] = {"note": "no stiff row reached this accuracy"}
             continue
         row = {"stiff_2dev": s["s_per_10s_rollout"], "stiff_1dev": (st1[tier] or {}).get("s_per_10s_rollout"),
-               "stiff_rtol": s["rtol"], "stiff_err": s["err"], "stiff_steps": s["n_steps"]}
+               "stiff_rtol": s["rtol"], "stiff_err": s["err"], "stiff_steps": s["n_steps"],
+               "stiff_steps_only_2dev": s.get("steps_only_s_per_10s_rollout")}
         for method, rows in (R["scipy"].get("rows") or {}).items():
             m = _tier(rows)[tier]
             row[f"x_{method.lower()}"] = m["s_per_10s_rollout"] / s["s_per_10s_rollout"] if m else None
             row[f"{method.lower()}_rtol"] = m["rtol"] if m else None
+            row[f"{method.lower()}_s"] = m["s_per_10s_rollout"] if m else None
         if auto.get("err") is not None and auto["err"] <= ACCURACIES[tier]:
             row["x_rk4_auto"] = auto["s_per_10s_rollout"] / s["s_per_10s_rollout"]
+            row["rk4_auto_s"] = auto["s_per_10s_rollout"]
         for name, d in ((R.get("diffrax") or {}).get("solvers") or {}).items():
             m = _tier(d["rows"])[tier]
             row[f"x_{name.lower()}"] = m["s_per_10s_rollout"] / s["s_per_10s_rollout"] if m else None
         out[tier] = row
     return out
+
+
+def _phase(text: str, name: str):
+    """Seconds of one phase in the sweep's ``time:`` line (``plan 0.01 s, chunks 8.25 s, ...``), or None."""
+    import re
+
+    m = re.search(rf"{name} ([0-9.]+) s", text or "")
+    return float(m.group(1)) if m else None
+
+
+def _why(tier, c) -> str:
+    """What a missed LSODA / RK4-auto target would need, against what the steps alone cost."""
+    need = []
+    for k, base, target in (("x_lsoda", "lsoda_s", TARGETS["x_lsoda"]),
+                            ("x_rk4_auto", "rk4_auto_s", TARGETS[f"x_rk4_auto_{tier}"])):
+        if c.get(k) is not None and c[k] < target and c.get(base):
+            need.append(f"{k[2:]} needs <= {c[base] / target * 1e3:.3g} ms per rollout (missed by {target / c[k]:.2f}x)")
+    if not need:
+        return ""
+    steps = c.get("stiff_steps_only_2dev")
+    text = "; ".join(need)
+    if steps:
+        text += (f"; the same {c['stiff_steps']} steps with the metrics sampled at t = 0 and the horizon only take "
+                 f"{steps * 1e3:.3g} ms, so the sampling every 1e-3 s (10,000 evaluations of the hierarchy's observations per 10-s "
+                 f"rollout) is {(c['stiff_2dev'] - steps) * 1e3:.3g} ms of the "
+                 f"{c['stiff_2dev'] * 1e3:.3g} ms")
+    return text
 
 
 def _f(v, spec=".3g"):
@@ -324,6 +371,9 @@ def report(R) -> str:
                 parts.append(f"{_f(c[k])}x {k[2:]}" + (f" [>= {t:g}: {'met' if c[k] and c[k] >= t else 'MISSED'}]"
                                                        if t else ""))
         L.append(f"- {tier} m: " + "; ".join(parts))
+        why = _why(tier, c)
+        if why:
+            L.append(f"  - why missed: {why}")
     t = R["turnaround"]
     L += ["", "## Turnaround (fresh private compilation cache: cold, then warm)", "",
           f"CLI import alone: {t.get('import_s', float('nan')):.2f} s.", ""]
@@ -345,12 +395,24 @@ def report(R) -> str:
                  f"(import {p['import_s']:.2f}, compile {p['compile_s']:.2f}, run {p['run_s']:.2f}, write {p['write_s']:.3f})")
     rows = t.get("default_study") or []
     for r in rows:
-        L.append(f"- `blfdsc sweep studies/default.toml` with {r['mode']}: {r['wall_s']:.1f} s; cells: {r['cells']}")
-    if len(rows) == 2:
-        x = rows[0]["wall_s"] / rows[1]["wall_s"]
-        L.append(f"- default study, stiff vs dt auto: {x:.2f}x [>= {TARGETS['default_study_x_auto']:g}: "
-                 f"{'met' if x >= TARGETS['default_study_x_auto'] else 'MISSED'}]; same statuses: "
-                 f"{'yes' if rows[0]['cells'] == rows[1]['cells'] else 'NO'}")
+        L.append(f"- `blfdsc sweep studies/default.toml` with {r['mode']}, {r.get('cache', 'cold')} cache: "
+                 f"{r['wall_s']:.1f} s; cells: {r['cells']}" + (f"; phases: {r['phases']}" if r.get("phases") else ""))
+    for temp in ("cold", "warm"):
+        pair = {r["mode"]: r for r in rows if r.get("cache", "cold") == temp}
+        if len(pair) != 2:
+            continue
+        a, s = pair["dt auto"], pair["stiff"]
+        x = a["wall_s"] / s["wall_s"]
+        met = x >= TARGETS["default_study_x_auto"]
+        L.append(f"- default study, {temp} cache, stiff vs dt auto: {x:.2f}x [>= {TARGETS['default_study_x_auto']:g}: "
+                 f"{'met' if met else 'MISSED'}]; same statuses: {'yes' if a['cells'] == s['cells'] else 'NO'}")
+        chunks = _phase(s.get("phases", ""), "chunks")
+        if not met and chunks is not None:
+            rest = s["wall_s"] - chunks
+            L.append(f"  - why missed: the stiff run's chunks (the rollouts, with their compile or load) take {chunks:.1f} s "
+                     f"of its {s['wall_s']:.1f} s; the other {rest:.1f} s (starting Python and JAX, planning, writing, "
+                     f"the heatmaps) are the same in both modes, so even free rollouts would give at most "
+                     f"{a['wall_s'] / rest:.2f}x")
     s = R.get("sensitivity") or {}
     if "rows" in s:
         L += ["", f"## Sensitivities (batch {s['B']}, {s['horizon']:g} s of RK4 at dt {s['dt']:g}, one device)", ""]

@@ -219,6 +219,7 @@ def main(argv=None, prog=None):
     ap.add_argument("--scheme", default="rk4", help=argparse.SUPPRESS)
     ap.add_argument("--rtol", type=float, default=1e-5, help=argparse.SUPPRESS)
     ap.add_argument("--atol", type=float, default=1e-7, help=argparse.SUPPRESS)
+    ap.add_argument("--sample-dt", type=float, default=None, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     ensure_pinned(parse_cores(args.cores))
     if args.worker:
