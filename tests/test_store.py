@@ -115,3 +115,28 @@ def test_a_program_export_refuses_runs_as_a_plain_jit_unstored(folder):
         np.testing.assert_array_equal(np.asarray(out["twice"]), [0.0, 2.0, 4.0])
         assert float(out["k"]) == 1.5
     assert not folder.exists() or not os.listdir(folder)
+
+
+def test_a_sharded_program_is_stored_and_loaded_per_mesh(folder):
+    """A shard_map program over the two host devices: stored with its arguments' partitions, loaded
+    by a new instance without tracing, bit-identical to jax.jit, its outputs split over the devices
+    as the jit's; the same program on another mesh shape or partition is another entry."""
+    from jax.sharding import NamedSharding, PartitionSpec as PS
+
+    from blfdsc_jax.sim.devices import mesh
+
+    m = mesh(jax.devices()[:2])
+    lanes = NamedSharding(m, PS("lanes"))
+    sharded = jax.shard_map(jax.vmap(toy, in_axes=(0, None)), mesh=m, in_specs=(PS("lanes"), PS()), out_specs=PS("lanes"))
+    c = jax.device_put(Pair(jnp.linspace(0.0, 1.0, 8), jnp.linspace(-1.0, 2.0, 8)), lanes)
+    k = jnp.asarray(0.3)
+    want = jax.jit(sharded)(c, k)
+    got = store.StoredFunction(lambda: sharded, "toy", "v=1", mesh=m)(c, k)
+    again = store.StoredFunction(_never, "toy", "v=1", mesh=m)(c, k)
+    assert len(os.listdir(folder)) == 1
+    for res in (got, again):
+        for x, y in zip(jax.tree_util.tree_leaves(res), jax.tree_util.tree_leaves(want)):
+            np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+            assert x.sharding.is_equivalent_to(y.sharding, x.ndim)
+    store.StoredFunction(lambda: toy, "toy", "v=1")(Pair(jnp.zeros(8), jnp.ones(8)), k)  # one device: another entry
+    assert len(os.listdir(folder)) == 2

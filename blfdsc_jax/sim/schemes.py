@@ -37,23 +37,27 @@ def compiled(prog: Program, devices: tuple | None = None):
     so every horizon and step, and a sweep that advances chunks piecewise (progress, interruption),
     share one compilation.  With several ``devices`` the lane axis is split evenly over them with
     ``shard_map`` (each device runs the same vmapped program on its own lanes; inputs must be
-    placed with :func:`blfdsc_jax.sim.devices.lane_sharding`).  On one device the traced programs
-    of built-in references are kept on disk (:mod:`.store`): a new process loads them instead of
-    tracing and lowering again.
+    placed with :func:`blfdsc_jax.sim.devices.lane_sharding`).  The traced programs of built-in
+    references are kept on disk (:mod:`.store`), on one device or several: a new process loads
+    them instead of tracing and lowering again.
     """
     if isinstance(prog, SimConfig):
         prog = prog.program
+    key = store.program_key(prog)
+    # built lazily: a program loaded from the store needs none of its Python functions
+    fns = functools.cache(lambda: batch_functions(prog))
     if devices is None or len(devices) <= 1:
-        # built lazily: a program loaded from the store needs none of its Python functions
-        fns, key = functools.cache(lambda: batch_functions(prog)), store.program_key(prog)
         return (store.jit(lambda: fns()[0], "init", key), store.jit(lambda: fns()[1], "advance", key, donate=(0,)),
                 store.jit(lambda: fns()[2], "finalize", key))
     from jax.sharding import PartitionSpec as PS
 
-    v_init, v_adv, v_fin = batch_functions(prog)
     m = mesh(devices)
     lanes, rep = PS("lanes"), PS()
-    v_init = jax.shard_map(v_init, mesh=m, in_specs=(lanes, rep), out_specs=lanes)
-    v_adv = jax.shard_map(v_adv, mesh=m, in_specs=(lanes, lanes, rep, rep, rep), out_specs=lanes)
-    v_fin = jax.shard_map(v_fin, mesh=m, in_specs=(lanes, lanes, rep), out_specs=lanes)
-    return jax.jit(v_init), jax.jit(v_adv, donate_argnums=0), jax.jit(v_fin)
+    specs = {"init": (lanes, rep), "advance": (lanes, lanes, rep, rep, rep), "finalize": (lanes, lanes, rep)}
+
+    def sharded(i, name):
+        return lambda: jax.shard_map(fns()[i], mesh=m, in_specs=specs[name], out_specs=lanes)
+
+    return (store.jit(sharded(0, "init"), "init", key, mesh=m),
+            store.jit(sharded(1, "advance"), "advance", key, donate=(0,), mesh=m),
+            store.jit(sharded(2, "finalize"), "finalize", key, mesh=m))

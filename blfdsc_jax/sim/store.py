@@ -12,10 +12,11 @@ key covers what XLA's compile depends on, ``XLA_FLAGS`` included; the lowered mo
 A stored program is keyed by everything its trace depends on: the package's source
 (:func:`blfdsc_jax.provenance.source_hash`, so any edit makes new entries), the JAX and jaxlib
 versions, the backend, JAX's 64-bit mode, the program's static settings
-(:class:`~blfdsc_jax.sim.config.Program`, the reference by its built-in name) and the shapes and
-dtypes of its arguments.  Only programs of built-in references on one device are stored (a user's
-reference function has no stable identity; a multi-device program is traced once per sweep
-process, where it is amortised over the run).  The store is off whenever JAX's compilation cache
+(:class:`~blfdsc_jax.sim.config.Program`, the reference by its built-in name), the shapes and
+dtypes of its arguments and, for a multi-device (``shard_map``) program, the mesh's shape and each
+argument's partition over it (the module is device-agnostic: the devices are the arguments' at the
+call).  Only programs of built-in references are stored (a user's reference function has no stable
+identity).  The store is off whenever JAX's compilation cache
 is (``BLFDSC_NO_CACHE=1``, or ``JAX_ENABLE_COMPILATION_CACHE=false``), and without the
 ``flatbuffers`` package (``jax.export``'s serializer).
 Writes are atomic (a temporary file renamed into place), so processes may share the directory; an
@@ -90,12 +91,13 @@ def _aval(leaf):
     return (tuple(a.shape), str(a.dtype), bool(getattr(a, "weak_type", False)))
 
 
-def jit(make, name: str, static_key: str | None, donate: tuple = ()):
+def jit(make, name: str, static_key: str | None, donate: tuple = (), mesh=None):
     """``jax.jit`` of ``make()``, through the store when ``static_key`` names the program (None: a
-    program that cannot be stored, e.g. of a user reference; then it is a plain ``jax.jit``)."""
+    program that cannot be stored, e.g. of a user reference; then it is a plain ``jax.jit``).
+    ``mesh``: the device mesh of a multi-device (``shard_map``) program, None for one device."""
     if static_key is None:
         return jax.jit(make(), donate_argnums=tuple(donate))
-    return StoredFunction(make, name, static_key, donate)
+    return StoredFunction(make, name, static_key, donate, mesh)
 
 
 class StoredFunction:
@@ -105,8 +107,9 @@ class StoredFunction:
     only when a program must be traced: one loaded from the store needs none of its Python.  With
     the store off it is a plain ``jax.jit``."""
 
-    def __init__(self, make, name: str, static_key: str, donate: tuple = ()):
+    def __init__(self, make, name: str, static_key: str, donate: tuple = (), mesh=None):
         self._make, self._name, self._static, self._donate = make, name, static_key, tuple(donate)
+        self._mesh = mesh
         self._folder = directory()
         self._jit = jax.jit(make(), donate_argnums=self._donate) if self._folder is None else None
         self._calls = {}
@@ -116,6 +119,8 @@ class StoredFunction:
             return self._jit(*args)
         leaves, in_tree = jax.tree_util.tree_flatten(args)
         avals = tuple(_aval(x) for x in leaves)
+        if self._mesh is not None:  # each argument's partition over the devices is part of the program
+            avals = tuple(a + (str(_spec(x)),) for a, x in zip(avals, leaves))
         run = self._calls.get((in_tree, avals))
         if run is None:
             run = self._calls[(in_tree, avals)] = self._build(args, leaves, in_tree, avals)
@@ -137,9 +142,10 @@ class StoredFunction:
     def _key(self, in_tree, avals) -> str:
         import jaxlib
 
+        devices = 1 if self._mesh is None else (tuple(self._mesh.axis_names), tuple(self._mesh.devices.shape))
         text = repr((FORMAT, _source(), jax.__version__, jaxlib.__version__, jax.default_backend(),
                      bool(jax.config.jax_enable_x64), self._name,
-                     self._static, str(in_tree), avals))
+                     self._static, str(in_tree), avals, devices))
         return hashlib.sha256(text.encode()).hexdigest()[:40]
 
     def _build(self, args, leaves, in_tree, avals):
@@ -170,7 +176,15 @@ class StoredFunction:
             return ys
 
         try:
-            exp = export.export(jax.jit(flat))(*[jax.ShapeDtypeStruct(s, d, weak_type=w) for s, d, w in avals])
+            if self._mesh is None:
+                specs = [jax.ShapeDtypeStruct(a[0], a[1], weak_type=a[2]) for a in avals]
+                exp = export.export(jax.jit(flat))(*specs)
+            else:  # the arguments' partitions over the mesh (lanes split, the rest replicated)
+                from jax.sharding import NamedSharding
+
+                shardings = tuple(NamedSharding(self._mesh, _spec(x)) for x in leaves)
+                specs = [jax.ShapeDtypeStruct(a[0], a[1], weak_type=a[2], sharding=sh) for a, sh in zip(avals, shardings)]
+                exp = export.export(jax.jit(flat, in_shardings=shardings))(*specs)
             blob = exp.serialize()
         except Exception:  # a program jax.export refuses (e.g. a custom call it does not guarantee)
             jitted = jax.jit(flat, donate_argnums=donate)  # run it as a plain jit, not stored
@@ -182,6 +196,15 @@ class StoredFunction:
             return run
         _write(self._folder, path, pickle.dumps((blob, out["tree"])))
         return calling(exp, out["tree"])
+
+
+def _spec(x):
+    """The PartitionSpec of an argument of a multi-device program: its own when it is laid out over
+    a mesh, replicated otherwise (a NumPy value, or a JAX array not yet placed)."""
+    from jax.sharding import NamedSharding, PartitionSpec
+
+    sh = getattr(x, "sharding", None)
+    return sh.spec if isinstance(sh, NamedSharding) else PartitionSpec()
 
 
 def _write(folder: str, path: str, data: bytes) -> None:
