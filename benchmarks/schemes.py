@@ -200,7 +200,9 @@ def _turnaround(pl):
         if pl["study"]:
             rows = []
             for temp in ("cold", "warm"):  # the first run of each mode compiles, the second loads
-                for label, extra in (("dt auto", ["--dt", "auto"]), ("stiff", ["--scheme", "stiff"])):
+                # the study file says scheme = "stiff": the RK4 run must say rk4 (--dt auto alone kept the
+                # stiff scheme, adaptive, and the two rows compared the stiff scheme cold with itself warm)
+                for label, extra in (("dt auto", ["--scheme", "rk4", "--dt", "auto"]), ("stiff", ["--scheme", "stiff"])):
                     d = os.path.join(work, f"{label.replace(' ', '_')}-{temp}")
                     wall, cp = _timed(project.cli_command("sweep", os.path.join(REPO, "studies", "default.toml"),
                                                           *extra, "--out", d), env)
