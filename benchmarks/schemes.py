@@ -259,6 +259,7 @@ def run_section(args, R, out_dir):
             R[key] = val
         R.setdefault("section_revision", {})[key] = _rev(R)
         write_json(partial, R)
+    write_json(partial, R)  # with the sections reused after the last one measured (a later --resume keeps them)
     R["comparison"] = compare(R)
 
 
