@@ -43,21 +43,19 @@ def compiled(prog: Program, devices: tuple | None = None):
     """
     if isinstance(prog, SimConfig):
         prog = prog.program
+    from jax.sharding import PartitionSpec as PS
+
     key = store.program_key(prog)
     # built lazily: a program loaded from the store needs none of its Python functions
     fns = functools.cache(lambda: batch_functions(prog))
-    if devices is None or len(devices) <= 1:
-        return (store.jit(lambda: fns()[0], "init", key), store.jit(lambda: fns()[1], "advance", key, donate=(0,)),
-                store.jit(lambda: fns()[2], "finalize", key))
-    from jax.sharding import PartitionSpec as PS
-
-    m = mesh(devices)
+    m = mesh(devices) if devices is not None and len(devices) > 1 else None
     lanes, rep = PS("lanes"), PS()
-    specs = {"init": (lanes, rep), "advance": (lanes, lanes, rep, rep, rep), "finalize": (lanes, lanes, rep)}
+    in_specs = ((lanes, rep), (lanes, lanes, rep, rep, rep), (lanes, lanes, rep))  # init, advance, finalize
 
-    def sharded(i, name):
-        return lambda: jax.shard_map(fns()[i], mesh=m, in_specs=specs[name], out_specs=lanes)
+    def make(i):
+        if m is None:
+            return lambda: fns()[i]
+        return lambda: jax.shard_map(fns()[i], mesh=m, in_specs=in_specs[i], out_specs=lanes)
 
-    return (store.jit(sharded(0, "init"), "init", key, mesh=m),
-            store.jit(sharded(1, "advance"), "advance", key, donate=(0,), mesh=m),
-            store.jit(sharded(2, "finalize"), "finalize", key, mesh=m))
+    return tuple(store.jit(make(i), name, key, donate=(0,) if name == "advance" else (), mesh=m)
+                 for i, name in enumerate(("init", "advance", "finalize")))
