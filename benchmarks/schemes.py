@@ -404,18 +404,18 @@ def report(R) -> str:
         pair = {r["mode"]: r for r in rows if r.get("cache", "cold") == temp}
         if len(pair) != 2:
             continue
-        a, s = pair["dt auto"], pair["stiff"]
-        x = a["wall_s"] / s["wall_s"]
+        rk4, stf = pair["dt auto"], pair["stiff"]
+        x = rk4["wall_s"] / stf["wall_s"]
         met = x >= TARGETS["default_study_x_auto"]
         L.append(f"- default study, {temp} cache, stiff vs dt auto: {x:.2f}x [>= {TARGETS['default_study_x_auto']:g}: "
-                 f"{'met' if met else 'MISSED'}]; same statuses: {'yes' if a['cells'] == s['cells'] else 'NO'}")
-        chunks = _phase(s.get("phases", ""), "chunks")
+                 f"{'met' if met else 'MISSED'}]; same statuses: {'yes' if rk4['cells'] == stf['cells'] else 'NO'}")
+        chunks = _phase(stf.get("phases", ""), "chunks")
         if not met and chunks is not None:
-            rest = s["wall_s"] - chunks
+            rest = stf["wall_s"] - chunks
             L.append(f"  - why missed: the stiff run's chunks (the rollouts, with their compile or load) take {chunks:.1f} s "
-                     f"of its {s['wall_s']:.1f} s; the other {rest:.1f} s (starting Python and JAX, planning, writing, "
-                     f"the heatmaps) are the same in both modes, so even free rollouts would give at most "
-                     f"{a['wall_s'] / rest:.2f}x")
+                     f"of its {stf['wall_s']:.1f} s; the other {rest:.1f} s (starting Python and JAX, planning, writing, "
+                     f"the heatmaps) are not rollouts, so even free rollouts would give at most "
+                     f"{rk4['wall_s'] / rest:.2f}x")
     s = R.get("sensitivity") or {}
     if "rows" in s:
         L += ["", f"## Sensitivities (batch {s['B']}, {s['horizon']:g} s of RK4 at dt {s['dt']:g}, one device)", ""]
