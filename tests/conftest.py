@@ -12,6 +12,14 @@ import pytest
 if "BLFDSC_TEST_KEEP_CACHE" not in os.environ and "PYTEST_XDIST_WORKER" not in os.environ:
     os.environ["JAX_COMPILATION_CACHE_DIR"] = tempfile.mkdtemp(prefix="blfdsc-test-jax-cache-")
     atexit.register(shutil.rmtree, os.environ["JAX_COMPILATION_CACHE_DIR"], True)
+# Every process of the session sees the same two host devices, set the same way: the workers, and
+# the CLI commands, scripts and README snippets they start in fresh interpreters (which inherit
+# this). JAX's compilation cache keys a program by the process's device topology and its XLA_FLAGS,
+# so a program compiled by one of them is loaded by all the others; a subprocess started with one
+# device (a plain `blfdsc simulate` uses the first device only and asks for no others) would
+# compile every program again (measured: the simulate tests' RK4 program, 8 s, twice).
+if "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2").strip()
 
 import blfdsc_jax  # noqa: E402,F401  (enables float64)
 from blfdsc_jax.sim.devices import use_cpu_devices  # noqa: E402
