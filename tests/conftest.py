@@ -32,9 +32,13 @@ sys.path.insert(0, os.path.dirname(__file__))
 
 
 def pytest_collection_modifyitems(session, config, items):
-    """The README and example-file checks run last: their fresh interpreters (snippets, scripts)
-    then load the programs the other tests compiled (the session's compilation cache and program
-    store) instead of compiling them again."""
+    """In one process (``-p no:xdist``) the README and example-file checks run last: their fresh
+    interpreters (snippets, scripts) then load the programs the other tests compiled (the session's
+    compilation cache and program store) instead of compiling them again.  Under pytest-xdist
+    (>= 3.6, ``--dist loadfile``) the scheduler hands out the largest file first whatever this
+    order, so there they start at once and the other worker loads what they compiled; keeping
+    them last there (``--no-loadscope-reorder``) was measured slower (487 vs 403-415 s on one
+    day): the README file's ~60 tests then run alone on one worker at the end."""
     items.sort(key=lambda item: item.nodeid.startswith("tests/test_readme.py"))
 
 
