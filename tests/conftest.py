@@ -32,7 +32,7 @@ sys.path.insert(0, os.path.dirname(__file__))
 
 
 def pytest_collection_modifyitems(session, config, items):
-    """In one process (``-p no:xdist``) the README and example-file checks run last: their fresh
+    """In one process (``-n 0``) the README and example-file checks run last: their fresh
     interpreters (snippets, scripts) then load the programs the other tests compiled (the session's
     compilation cache and program store) instead of compiling them again.  Under pytest-xdist
     (>= 3.6, ``--dist loadfile``) the scheduler hands out the largest file first whatever this
