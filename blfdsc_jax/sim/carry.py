@@ -39,12 +39,13 @@ def f_obs(p, ref):
     return f_obs
 
 
-def initial(p, ref, dtype, t_avg_from, n_record: int = 0, record_wanted=None):
+def initial(p, ref, dtype, t_avg_from, n_record: int = 0, record_wanted=0):
     """State (Vec3 form), its derivative, the accumulators after the t = 0 sample, and the
-    trajectory buffer (``n_record`` slots, ``record_wanted`` of them filled; None for 0)."""
+    trajectory buffer (``n_record`` slots, the first ``record_wanted`` (traced) of them filled;
+    None for 0 slots)."""
     x0 = closed_loop.as_vec3(closed_loop.initial_state(p, ref))  # integrated as 21 scalars
     t0 = jnp.asarray(0.0, dtype)
     k1, obs0 = f_obs(p, ref)(t0, x0)
     acc = metrics.update(metrics.init(obs0, x0, dtype), obs0, x0, t0, t_avg_from, p.gains.k_theta)
-    rec = record.start(x0, n_record, n_record if record_wanted is None else record_wanted, dtype) if n_record else None
+    rec = record.start(x0, n_record, record_wanted, dtype) if n_record else None
     return x0, k1, acc, rec
