@@ -140,3 +140,8 @@ def test_a_sharded_program_is_stored_and_loaded_per_mesh(folder):
             assert x.sharding.is_equivalent_to(y.sharding, x.ndim)
     store.StoredFunction(lambda: toy, "toy", "v=1")(Pair(jnp.zeros(8), jnp.ones(8)), k)  # one device: another entry
     assert len(os.listdir(folder)) == 2
+    unplaced = Pair(jnp.linspace(0.0, 1.0, 8), jnp.linspace(-1.0, 2.0, 8))  # replicated: another partition
+    res = store.StoredFunction(lambda: sharded, "toy", "v=1", mesh=m)(unplaced, k)
+    assert len(os.listdir(folder)) == 3
+    for x, y in zip(jax.tree_util.tree_leaves(res), jax.tree_util.tree_leaves(want)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))

@@ -154,9 +154,17 @@ class StoredFunction:
 
         donate = self._donated_leaves(args)
         path = os.path.join(self._folder, f"{self._name}-{self._key(in_tree, avals)}.jaxprog")
+        shardings = None
+        if self._mesh is not None:  # the arguments' partitions over the mesh (lanes split, the rest replicated)
+            from jax.sharding import NamedSharding
+
+            shardings = tuple(NamedSharding(self._mesh, _spec(x)) for x in leaves)
 
         def calling(exp, out_tree):
-            call = jax.jit(exp.call, donate_argnums=donate)
+            # a multi-device program is called on its mesh, as exported: arguments not yet placed
+            # (NumPy values, uncommitted arrays) are placed there, as jax.jit of the program does
+            call = jax.jit(exp.call, donate_argnums=donate) if shardings is None else \
+                jax.jit(exp.call, in_shardings=shardings, donate_argnums=donate)
             return lambda *xs: jax.tree_util.tree_unflatten(out_tree, call(*xs))
 
         if os.path.exists(path):
@@ -176,13 +184,10 @@ class StoredFunction:
             return ys
 
         try:
-            if self._mesh is None:
+            if shardings is None:
                 specs = [jax.ShapeDtypeStruct(a[0], a[1], weak_type=a[2]) for a in avals]
                 exp = export.export(jax.jit(flat))(*specs)
-            else:  # the arguments' partitions over the mesh (lanes split, the rest replicated)
-                from jax.sharding import NamedSharding
-
-                shardings = tuple(NamedSharding(self._mesh, _spec(x)) for x in leaves)
+            else:
                 specs = [jax.ShapeDtypeStruct(a[0], a[1], weak_type=a[2], sharding=sh) for a, sh in zip(avals, shardings)]
                 exp = export.export(jax.jit(flat, in_shardings=shardings))(*specs)
             blob = exp.serialize()
