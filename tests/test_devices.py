@@ -34,6 +34,20 @@ def _assert_same(a, b):
             np.testing.assert_array_equal(x, y, err_msg=k)
 
 
+def test_a_fresh_interpreter_of_the_session_sees_the_same_two_devices():
+    """The CLI commands, scripts and README snippets the tests start inherit the session's XLA_FLAGS
+    (conftest.py): the same two host devices set the same way, so JAX's compilation cache (which keys
+    a program by the device topology and XLA_FLAGS) loads what this process compiled."""
+    import os
+    import subprocess
+    import sys
+
+    code = "import os, jax; print(jax.local_device_count(), os.environ['XLA_FLAGS'])"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split(None, 1)
+    assert int(out[0]) == jax.local_device_count() == 2
+    assert out[1].strip() == os.environ["XLA_FLAGS"] and "xla_force_host_platform_device_count=2" in out[1]
+
+
 def test_sharded_rollout_matches_one_device_with_a_poisoned_lane():
     # 16 lanes (8 + 8 over two devices); lane 2 is a NaN gain, lane 4 escapes the filter; without
     # lane 2, 15 lanes stay on one device, padded to 16 (the program of the one-device run)

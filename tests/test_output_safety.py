@@ -25,8 +25,8 @@ from blfdsc_jax.study import chunks as C, engine as E, outdir, spec as S
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 AXES = ["--axis", "k_zeta=4:10:3", "--axis", "theta0=0,0.6"]
 FAST = ["--horizon", "0.02", "--chunk", "2", "--quiet"]
-# subprocesses see the same two host devices as this process (conftest), whatever the core count
-SUB_ENV = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
+# subprocesses inherit the session's two host devices from XLA_FLAGS (conftest), whatever the core count
+SUB_ENV = dict(os.environ)
 
 
 def study(horizon=0.02):

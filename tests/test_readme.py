@@ -137,13 +137,9 @@ def test_command_line_parses(where, args, tmp_path, monkeypatch, capsys):
 
 
 def _env():
-    """A fresh interpreter's environment: this checkout first on the path, and the session's two host
-    devices (as the CLI has on this project's 2-core machines): JAX's compilation cache keys a
-    program by the process's device count too, so the programs the session compiled are loaded."""
-    import jax
-
-    return dict(os.environ, PYTHONPATH=REPO + os.pathsep + os.environ.get("PYTHONPATH", ""),
-                JAX_NUM_CPU_DEVICES=str(jax.local_device_count()))
+    """A fresh interpreter's environment: this checkout first on the path; the session's two host
+    devices come with ``XLA_FLAGS`` (conftest), so the programs the session compiled are loaded."""
+    return dict(os.environ, PYTHONPATH=REPO + os.pathsep + os.environ.get("PYTHONPATH", ""))
 
 
 @pytest.mark.parametrize("where,code", _blocks("python"), ids=[w for w, _ in _blocks("python")])
