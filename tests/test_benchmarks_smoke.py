@@ -120,3 +120,17 @@ def test_package_entry_point_and_lazy_imports():
             "sys.exit(sorted(m for m in ('numpy', 'jax', 'blfdsc_jax') if m in sys.modules) or 0)")
     cp = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=REPO)
     assert cp.returncode == 0, cp.stderr[-2000:]
+
+
+def test_observation_bench_times_its_three_evaluations():
+    """`python benchmarks/observation_bench.py` (README cites it for the sampling's floor) runs as a
+    script and prints a positive time per lane for each evaluation; bad sizes are refused."""
+    script = os.path.join(REPO, "benchmarks", "observation_bench.py")
+    cp = subprocess.run([sys.executable, script, "--lanes", "8", "--repeat", "1"], capture_output=True, text=True,
+                        timeout=300, cwd=REPO)
+    assert cp.returncode == 0, cp.stderr[-2000:]
+    for name in ("observation", "vector_field", "reference"):
+        (line,) = [ln for ln in cp.stdout.splitlines() if ln.split()[:1] == [name]]
+        assert float(line.split()[1]) > 0, line
+    cp = subprocess.run([sys.executable, script, "--lanes", "0"], capture_output=True, text=True, timeout=120, cwd=REPO)
+    assert cp.returncode == 2 and "--lanes" in cp.stderr
