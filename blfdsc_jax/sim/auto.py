@@ -11,7 +11,7 @@ import jax
 import jax.numpy as jnp
 
 from ..model import params as P
-from . import certificate, metrics, record, rk4
+from . import certificate, extrema, metrics, record, rk4
 from .carry import Carry, field, f_obs, initial
 from .config import AUTO_MIN_FRACTION, Program, Timing
 from .rk4 import rk4_step
@@ -69,8 +69,10 @@ def batch_functions(prog: Program):
     def lane_step(x, k1, acc, rec, p, t, h, t1, tm: Timing):
         x1 = rk4_step(field(p, ref), t, x, h, k1)
         k1n, obs = f_obs(p, ref)(t1, x1)
+        folded = acc.alive & obs.finite & (h > 0)
         acc = metrics.update(acc, obs, x1, t1, 0.75 * tm.horizon, p.gains.k_theta)
-        return x1, k1n, acc, record.take(rec, t1, x1, tm.record_every, tm.horizon, acc.alive & (h > 0))
+        rec = record.take(rec, t1, x1, tm.record_every, tm.horizon, acc.alive & (h > 0))
+        return x1, k1n, acc, rec, (t1, *extrema.objective(obs), folded)
 
     def stab(lam, ok):
         return jnp.where(ok, jax.vmap(rk4.max_stable_step)(lam), c(jnp.inf))
@@ -105,17 +107,21 @@ def batch_functions(prog: Program):
             h = jnp.where(moving, jnp.where(last, T - t, want), 0.0)
             t1 = jnp.where(moving & last, T, t + h)
             acc = acc._replace(alive=acc.alive & ~stall)
-            x, k1, acc, rec = jax.vmap(lane_step, in_axes=(0, 0, 0, 0, 0, None, None, None, None))(
+            x, k1, acc, rec, ys = jax.vmap(lane_step, in_axes=(0, 0, 0, 0, 0, None, None, None, None))(
                 x, k1, acc, rec, p, t, h, t1, tm)
             ctl = ctl._replace(
                 t=t1[None], n=ctl.n + moving.astype(jnp.int32),
                 h_last=jnp.where(moving & ~last, h, ctl.h_last[0])[None],  # the clipped last step is not a plan
                 h_min=jnp.where(moving & ~last, jnp.minimum(ctl.h_min[0], h), ctl.h_min[0])[None],
                 t_stall=jnp.where(stall, t, ctl.t_stall))
-            return (x, k1, acc, rec, ctl), None
+            return (x, k1, acc, rec, ctl), ys
 
         def steps(cr: Carry) -> Carry:
-            (x, k1, acc, rec, ctl), _ = jax.lax.scan(step, tuple(cr), None, length=B, unroll=min(prog.unroll, B))
+            (x, k1, acc, rec, ctl), (ts, phis, dens, folded) = jax.lax.scan(step, tuple(cr), None, length=B,
+                                                                            unroll=min(prog.unroll, B))
+            # the block's samples located at once, lane by lane (extrema.add: vectorised over the block)
+            acc = jax.vmap(lambda a, t_, f_, d_, v_: metrics.locate(a, t_, f_, d_, v_, defer=False),
+                           in_axes=(0, 1, 1, 1, 1))(acc, ts, phis, dens, folded)
             return Carry(x, k1, acc, rec, ctl)
 
         def block(b, cr: Carry) -> Carry:

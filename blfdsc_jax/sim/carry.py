@@ -12,7 +12,7 @@ import jax.numpy as jnp
 
 from ..model import closed_loop
 from ..model.closed_loop import State
-from . import metrics, record
+from . import extrema, metrics, record
 
 
 class Carry(NamedTuple):
@@ -47,5 +47,7 @@ def initial(p, ref, dtype, t_avg_from, n_record: int = 0, record_wanted=0):
     t0 = jnp.asarray(0.0, dtype)
     k1, obs0 = f_obs(p, ref)(t0, x0)
     acc = metrics.update(metrics.init(obs0, x0, dtype), obs0, x0, t0, t_avg_from, p.gains.k_theta)
+    phi, den = extrema.objective(obs0)
+    acc = metrics.locate(acc, t0[None], phi[None], den[None], obs0.finite[None], defer=False)
     rec = record.start(x0, n_record, record_wanted, dtype) if n_record else None
     return x0, k1, acc, rec

@@ -32,10 +32,14 @@ L-stable Rosenbrock methods of :mod:`blfdsc_jax.sim.tableaus` (adaptive with ``d
 default for them, or a fixed step)."""
 STIFF_ALIAS = "rodas5p"
 """What ``scheme = "stiff"`` means (chosen by measurement: README, "The stiff scheme")."""
-STIFF_RTOL, STIFF_ATOL = 1e-5, 1e-7
-"""Default tolerances of the adaptive stiff scheme (per state component, Hairer's RMS norm): on the
-paper case over 10 s the final position is within 3e-8 m of scipy LSODA at 1e-12 (713 steps), and
-every smooth sup within 1e-6 relative of RK4 at 2.5e-5 s (measured; README, "The stiff scheme")."""
+STIFF_RTOL, STIFF_ATOL = 1e-7, 1e-9
+"""Default tolerances of the adaptive stiff scheme (per state component, Hairer's RMS norm).  Set by
+the located constants, not the trajectory: Lemma 1's α̂ peaks where its denominator nearly
+vanishes, and there a state error δ moves it by ~δ/D.  Measured on the paper case (10 s, α̂ located
+on the dense output): α̂ is off its converged 5.80427 by 1.2e-2, 1.0e-3, 9e-5 at rtol 1e-5, 1e-6,
+1e-7 (702, 1,095, 1,663 steps); over a 512-cell k_ζ × θ(0) sweep every constant that rtol 1e-7
+certifies (``constants_converged``) is within 3.4e-4 of a run at rtol 1e-10 sampled every 5e-5 s,
+k_req within 6.8e-4 (the targets: 2e-3 and 4e-3).  atol keeps the ratio rtol/atol of before."""
 STIFF_DT_MAX = 0.05
 """Default largest step of the stiff scheme (s): its error estimate does not see the dense output
 between steps, so steps are capped (README, "The stiff scheme")."""

@@ -13,7 +13,7 @@ import jax
 import jax.numpy as jnp
 
 from ..model import params as P
-from . import certificate, metrics, record
+from . import certificate, extrema, metrics, record
 from .carry import Carry, field, f_obs, initial
 from .config import Program, Timing
 from .rk4 import rk4_step
@@ -57,13 +57,17 @@ def lane_functions(prog: Program):
             x = rk4_step(f, time(k, tm), x, h, k1)
             t1 = time(k + 1, tm)
             k1, obs = observe(t1, x)
+            folded = acc.alive & obs.finite & live
             acc = metrics.update(acc, obs, x, t1, avg_from, p.gains.k_theta)
             rec = record.take(rec, t1, x, tm.record_every, tm.horizon, acc.alive & live)
-            return (x, k1, acc, rec), None
+            return (x, k1, acc, rec), (t1, *extrema.objective(obs), folded)
 
         def steps(c: Carry, b) -> Carry:
             ks = b * B + jnp.arange(B, dtype=jnp.int32)
-            (x, k1, acc, rec), _ = jax.lax.scan(step, (c.x, c.k1, c.acc, c.rec), ks, unroll=min(prog.unroll, B))
+            (x, k1, acc, rec), (ts, phis, dens, folded) = jax.lax.scan(step, (c.x, c.k1, c.acc, c.rec), ks,
+                                                                       unroll=min(prog.unroll, B))
+            # the block's samples located at once (extrema.add: vectorised over the block)
+            acc = metrics.locate(acc, ts, phis, dens, folded, defer=False)
             return Carry(x, k1, acc, rec)
 
         def block(b, c: Carry) -> Carry:

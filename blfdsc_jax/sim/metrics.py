@@ -22,6 +22,7 @@ import jax.numpy as jnp
 from ..analysis import conditions
 from ..model import closed_loop, dsc, position, vehicle
 from ..model.vec3 import each
+from . import extrema
 from .config import CERTIFICATE_TOL
 
 ESCAPE_E_F = 14.0
@@ -48,6 +49,8 @@ class Obs(NamedTuple):
     filter_err: Any  # ‖η̃‖ (20)
     zdd_d: Any  # |z̈_d|
     e_f_abs: Any  # max_i |e_f,i|
+    delta_den: Any  # ‖z_ζ‖, the denominator of delta_ratio
+    alpha_den: Any  # ‖e_η‖ + ‖r_τ‖, the denominator of alpha_ratio
 
 
 def observe(t, x, tm, p, ref) -> Obs:
@@ -82,6 +85,8 @@ def observe(t, x, tm, p, ref) -> Obs:
         filter_err=_norm(eta_tilde),
         zdd_d=jnp.abs(tm.zeta_d_ddot[2]),
         e_f_abs=jnp.maximum(jnp.maximum(jnp.abs(x.e_f[0]), jnp.abs(x.e_f[1])), jnp.abs(x.e_f[2])),
+        delta_den=z_norm,
+        alpha_den=den,
     )
 
 
@@ -130,6 +135,7 @@ class Acc(NamedTuple):
     last_e_f: Any
     t_last: Any  # time of the last sample folded in (the horizon, or the first event)
     x_last: Any  # the state there (a State): the run's final state, frozen at its first event
+    loc: Any  # extrema.Tracker: the located sups / infs (the fields above are the sampled ones)
 
 
 def _nanmax(a, b):
@@ -145,7 +151,7 @@ def init(obs: Obs, x, dtype) -> Acc:
         max_norm_T_d=-inf, max_abs_Tx=-inf, max_abs_Ty=-inf, min_Tz=inf, max_abs_theta=-inf,
         max_abs_e_theta=-inf, delta_hat=-inf, alpha_hat=-inf, eps1=-inf, eps2=-inf, filter_error=-inf,
         max_zdd_d=-inf, sq_err_int=zero, sq_err_span=zero, last_sq_err=obs.pos_err ** 2, t_nonfinite=inf, t_breach=inf, t_escape=inf,
-        rk4_excess=-inf, rk4_stiffness=zero, last_e_f=zero, t_last=zero, x_last=x,
+        rk4_excess=-inf, rk4_stiffness=zero, last_e_f=zero, t_last=zero, x_last=x, loc=extrema.empty(dtype),
     )
 
 
@@ -153,6 +159,9 @@ def update(acc: Acc, obs: Obs, x, t, t_avg_from, k_theta) -> Acc:
     """Fold one sample (observation ``obs`` of state ``x`` at time t) into the accumulators, only
     while the lane is alive.  The sample at which an event is detected is the last one folded in:
     from there on every metric, the final state included, stays frozen.
+
+    The sups / infs are also located, from the same samples, by :func:`locate` (called by the
+    scheme once per block of samples, :mod:`.extrema`).
 
     The RMS error is a time average, ∫‖e_ζ‖² dt by trapezoids between consecutive samples (the
     interval that straddles t_avg_from interpolated), so it converges with the sample spacing
@@ -194,21 +203,51 @@ def update(acc: Acc, obs: Obs, x, t, t_avg_from, k_theta) -> Acc:
         last_e_f=W(obs.e_f_abs, acc.last_e_f),
         t_last=W(t, acc.t_last),
         x_last=jax.tree_util.tree_map(W, x, acc.x_last),
+        loc=acc.loc,
     )
 
 
-def finalize(acc: Acc, p, reference, n_steps, min_dt, stalled, certified=None) -> dict[str, Any]:
+def locate(acc: Acc, ts, phis, dens, valid, defer: bool) -> Acc:
+    """Fold M samples' objectives (:func:`blfdsc_jax.sim.extrema.objective`) into the located
+    extrema: ``valid`` says which of them :func:`update` folded in (alive and finite)."""
+    return acc._replace(loc=extrema.add(acc.loc, ts, phis, dens, valid, defer))
+
+
+def located(acc: Acc) -> dict[str, Any]:
+    """The run's sups / infs as located (:mod:`.extrema`), never below (above, for L_z) the largest
+    (smallest) sample, and the largest relative move of the located value from the sampled one."""
+    v = extrema.values(acc.loc.best)
+    sampled = (acc.max_norm_T_d, acc.max_abs_Tx, acc.max_abs_Ty, acc.min_Tz, acc.max_abs_theta,
+               acc.max_abs_e_theta, acc.delta_hat, acc.alpha_hat, acc.eps1, acc.eps2, acc.filter_error,
+               acc.max_zdd_d)
+    out, moved = {}, jnp.zeros_like(acc.t_last)
+    for i, (name, s) in enumerate(zip(extrema.NAMES, sampled)):
+        if extrema.KINDS[i] == extrema.NEG:
+            val = jnp.where(jnp.isnan(v[i]), s, jnp.minimum(s, v[i]))
+        else:
+            val = jnp.where(jnp.isnan(v[i]), s, jnp.maximum(s, v[i]))
+        out[name] = val
+        both = jnp.isfinite(val) & jnp.isfinite(s)
+        moved = jnp.maximum(moved, jnp.where(both, extrema._rel(s, val), 0.0))
+    out["refine_moved"] = moved
+    return out
+
+
+def finalize(acc: Acc, p, reference, n_steps, min_dt, stalled, certified=None, int_tol=0.0) -> dict[str, Any]:
     """The run's metrics and status from its accumulators (one lane).
 
     The final state is the one frozen at the first event (or the horizon): ``acc.x_last`` at
     ``acc.t_last``; ``n_steps``, ``min_dt`` and ``stalled`` are what the scheme reports.
     ``certified``: the scheme's own certificate; None for RK4, whose certificate is
     ``rk4_excess <= CERTIFICATE_TOL`` (accumulated by :mod:`blfdsc_jax.sim.certificate`).
+    ``int_tol``: the scheme's error level atol + rtol for the ratio constants' certificate
+    (:func:`blfdsc_jax.sim.extrema.certificate`; 0 for RK4).
     """
     g, v = p.gains, p.vehicle
     x = closed_loop.as_arrays(acc.x_last)
     T = acc.t_last
     zd = reference(T)[0]
+    loc = located(acc)
     out: dict[str, Any] = {f"final_{n}": getattr(x, n) for n in closed_loop.STATE_NAMES}
     out["t_end"] = T
     out["n_steps"] = n_steps
@@ -218,12 +257,12 @@ def finalize(acc: Acc, p, reference, n_steps, min_dt, stalled, certified=None) -
     out["rms_position_error"] = jnp.where(acc.sq_err_span > 0,
                                           jnp.sqrt(acc.sq_err_int / jnp.where(acc.sq_err_span > 0, acc.sq_err_span, 1.0)),
                                           jnp.nan)
-    out["max_abs_pitch"] = acc.max_abs_theta
-    out["max_abs_e_theta"] = acc.max_abs_e_theta
+    out["max_abs_pitch"] = loc["max_abs_pitch"]
+    out["max_abs_e_theta"] = loc["max_abs_e_theta"]
     out["e_theta0"] = acc.e_theta0
-    out["barrier_ratio"] = acc.max_abs_e_theta / g.k_theta
-    out["min_T_zd"] = acc.min_Tz
-    out["max_norm_T_d"] = acc.max_norm_T_d
+    out["barrier_ratio"] = loc["max_abs_e_theta"] / g.k_theta
+    out["min_T_zd"] = loc["L_z"]
+    out["max_norm_T_d"] = loc["c"]
     out["finite"] = jnp.isinf(acc.t_nonfinite)
     out["t_nonfinite"] = acc.t_nonfinite
     out["filter_escaped"] = jnp.isfinite(acc.t_escape)
@@ -231,20 +270,22 @@ def finalize(acc: Acc, p, reference, n_steps, min_dt, stalled, certified=None) -
     out["barrier_breached"] = jnp.isfinite(acc.t_breach)
     out["t_barrier_breached"] = acc.t_breach
     # (28)-(31)
-    out["c"], out["S_x"], out["S_y"], out["L_z"] = acc.max_norm_T_d, acc.max_abs_Tx, acc.max_abs_Ty, acc.min_Tz
+    out["c"], out["S_x"], out["S_y"], out["L_z"] = loc["c"], loc["S_x"], loc["S_y"], loc["L_z"]
     out["eq19_residual"] = dsc.eq19_residual(g.tau1, g.tau2, g.alpha_tau)
-    out["delta_hat"], out["alpha_hat"] = acc.delta_hat, acc.alpha_hat
-    out["eps1"], out["eps2"], out["filter_error"] = acc.eps1, acc.eps2, acc.filter_error
+    out["delta_hat"], out["alpha_hat"] = loc["delta_hat"], loc["alpha_hat"]
+    out["eps1"], out["eps2"], out["filter_error"] = loc["eps1"], loc["eps2"], loc["filter_error"]
+    out["refine_moved"] = loc["refine_moved"]
+    out.update(extrema.certificate(acc.loc, jnp.asarray(int_tol, T.dtype)))
     # the two ultimate-bound terms of (53), without their 1/(4 k_τ2), 1/(4 k_τ3) factors
-    out["ub_tau1_term"] = (g.tau1 * acc.eps1) ** 2
-    out["ub_tau2_term"] = (g.tau2 * acc.eps2) ** 2
+    out["ub_tau1_term"] = (g.tau1 * loc["eps1"]) ** 2
+    out["ub_tau2_term"] = (g.tau2 * loc["eps2"]) ** 2
     an = conditions.analyse(
         g.k_zeta, v.mass, jnp.min(g.A_eta), g.alpha_zeta, g.gamma_zeta, g.k_theta,
-        c=acc.max_norm_T_d, S_x=acc.max_abs_Tx, S_y=acc.max_abs_Ty, L_z=acc.min_Tz,
-        delta_hat=acc.delta_hat, alpha_hat=acc.alpha_hat, max_zdd_d=acc.max_zdd_d)
+        c=loc["c"], S_x=loc["S_x"], S_y=loc["S_y"], L_z=loc["L_z"],
+        delta_hat=loc["delta_hat"], alpha_hat=loc["alpha_hat"], max_zdd_d=loc["eps_zdd"])
     out.update(an)
     out["blf_held"] = (acc.e_theta0 < g.k_theta) & (out["barrier_ratio"] < 1.0) & ~out["barrier_breached"]
-    out["pitch_held"] = acc.max_abs_theta < math.pi / 2
+    out["pitch_held"] = loc["max_abs_pitch"] < math.pi / 2
     out["rk4_excess"] = acc.rk4_excess
     out["rk4_stiffness_ratio"] = acc.rk4_stiffness
     out["err_max"] = jnp.asarray(jnp.nan, T.dtype)  # the stiff scheme's certificate (sim.stiff)

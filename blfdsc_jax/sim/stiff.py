@@ -37,7 +37,7 @@ import numpy as np
 from jax.flatten_util import ravel_pytree
 
 from ..model import closed_loop, params as P
-from . import linsolve, metrics, record, rosenbrock
+from . import extrema, linsolve, metrics, record, rosenbrock
 from .carry import Carry, f_obs, field, initial
 from .config import Program, Timing
 from .tableaus import TABLEAUS
@@ -72,6 +72,10 @@ class StiffControl(NamedTuple):
     h_min: Any  # smallest accepted step (the clipped last step excluded)
     err_max: Any  # largest error norm of an accepted step
     t_stall: Any  # when the lane needed a step below the floor, else inf
+    prev_t: Any  # the last accepted step's start, step and dense output (State, tuple of States):
+    prev_h: Any  # a bracket of the located extrema (extrema.py) may begin in it
+    prev_x: Any
+    prev_dense: Any
 
 
 def _finite(tree):
@@ -150,10 +154,12 @@ def lane_functions(prog: Program):
         h0 = jnp.where(tm.adaptive, jnp.minimum(tm.dt, H_START), tm.dt)
         ctl = StiffControl(t=c(0.0), h=h0, h_acc=c(0.0), e_acc=c(1.0), rejected=jnp.asarray(False),
                            j=jnp.asarray(1, jnp.int32), n_acc=jnp.asarray(0, jnp.int32),
-                           n_rej=jnp.asarray(0, jnp.int32), h_min=c(jnp.inf), err_max=c(-jnp.inf), t_stall=c(jnp.inf))
+                           n_rej=jnp.asarray(0, jnp.int32), h_min=c(jnp.inf), err_max=c(-jnp.inf), t_stall=c(jnp.inf),
+                           prev_t=c(0.0), prev_h=c(1.0), prev_x=x0,
+                           prev_dense=tuple(jax.tree_util.tree_map(jnp.zeros_like, x0) for _ in tab.H))
         return Carry(x0, None, acc, rec, ctl)
 
-    def sample(x0, y, dense, t, h, t1, accept, acc, rec, j, p, tm: Timing):
+    def sample(x0, y, dense, t, h, t1, accept, acc, rec, j, p, tm: Timing, refine):
         """Fold the grid samples in (t, t1] into the metrics, from an accepted step's dense output:
         :data:`SAMPLE_SLOTS` grid points at a time, their states and observations computed together
         (one vectorised evaluation of the hierarchy), then folded in time order; a step that covers
@@ -184,9 +190,36 @@ def lane_functions(prog: Program):
                 return (acc, rec), take
 
             (acc, rec), took = jax.lax.scan(fold, (acc, rec), slots)
+            phis, dens = extrema.objective(obs)
+            acc = refine(metrics.locate(acc, tjs, phis, dens, took & obs.finite, defer=True))
             return j + jnp.sum(took, dtype=jnp.int32), acc, rec
 
         return jax.lax.while_loop(cond, body, (j, acc, rec))
+
+    def refiner(x0, y, dense, ctl, h, p, tm: Timing):
+        """acc -> acc with every pending bracket of the located extrema refined on the dense output
+        of this step or the one before (:func:`blfdsc_jax.sim.extrema.refine`): after each pass
+        of samples, so that a pass's brackets are refined before the next pass's replace them."""
+        observe = f_obs(p, ref)
+
+        def evaluate(tv):
+            here = tv >= ctl.t
+            xc = rosenbrock.interpolate(tab, dense, x0, y, jnp.clip((tv - ctl.t) / h, 0.0, 1.0))
+            xp = rosenbrock.interpolate(tab, ctl.prev_dense, ctl.prev_x, x0,
+                                        jnp.clip((tv - ctl.prev_t) / ctl.prev_h, 0.0, 1.0))
+            xv = jax.tree_util.tree_map(lambda a, b: jnp.where(here, a, b), xc, xp)
+            return extrema.objective(observe(tv, xv)[1])
+
+        return lambda acc: acc._replace(loc=extrema.refine(acc.loc, evaluate, H_FLOOR * tm.horizon))
+
+    def step_end(y, t1, acc, p, tm: Timing, refine):
+        """An accepted step's end is a point of the metrics too, so that a bracket of three
+        consecutive points of the located extrema never spans more than two steps."""
+        obs1 = f_obs(p, ref)(t1, y)[1]
+        folded = acc.alive & obs1.finite
+        acc = metrics.update(acc, obs1, y, t1, 0.75 * tm.horizon, p.gains.k_theta)
+        phi, den = extrema.objective(obs1)
+        return refine(metrics.locate(acc, t1[None], phi[None], den[None], folded[None], defer=True))
 
     def attempt(c: Carry, p: P.Params, tm: Timing) -> Carry:
         x, acc, rec, ctl = c.x, c.acc, c.rec, c.ctl
@@ -207,8 +240,10 @@ def lane_functions(prog: Program):
         adaptive = tm.adaptive  # traced: fixed and adaptive steps are one program
         accept = active & ok & ((en <= 1.0) | ~adaptive)
         t1 = jnp.where(last, T, ctl.t + h)
-        j, acc, rec = sample(x, y, dense, ctl.t, h, t1, accept, acc, rec, ctl.j, p, tm)
+        refine = refiner(x, y, dense, ctl, h, p, tm)
+        j, acc, rec = sample(x, y, dense, ctl.t, h, t1, accept, acc, rec, ctl.j, p, tm, refine)
         keep = lambda new, old: jax.tree_util.tree_map(lambda a, b: jnp.where(accept, a, b), new, old)  # noqa: E731
+        acc = keep(step_end(y, t1, acc, p, tm, refine), acc)
         pred = accept & (ctl.h_acc > 0)
         h_new = rosenbrock.propose(h, en, order, jnp.where(pred, ctl.h_acc, h), jnp.where(pred, ctl.e_acc, en))
         h_new = jnp.where(accept & ctl.rejected, jnp.minimum(h_new, h), h_new)
@@ -231,6 +266,10 @@ def lane_functions(prog: Program):
             h_min=jnp.where(accept & ~last, jnp.minimum(ctl.h_min, h), ctl.h_min),
             err_max=jnp.where(accept, jnp.maximum(ctl.err_max, en), ctl.err_max),
             t_stall=jnp.where(stall & ~escape, ctl.t, ctl.t_stall),
+            prev_t=jnp.where(accept, ctl.t, ctl.prev_t),
+            prev_h=jnp.where(accept, h, ctl.prev_h),
+            prev_x=keep(x, ctl.prev_x),
+            prev_dense=keep(dense, ctl.prev_dense),
         )
         return Carry(keep(y, x), None, acc, rec, ctl)
 
@@ -240,7 +279,8 @@ def lane_functions(prog: Program):
         stalled = jnp.isfinite(ctl.t_stall) | unfinished
         h_min = jnp.where(jnp.isfinite(ctl.h_min), ctl.h_min, ctl.t)  # a one-step run
         certified = ctl.err_max <= ERR_TOL
-        out = metrics.finalize(carry.acc, p, ref, ctl.n_acc, h_min, stalled, certified=certified)
+        out = metrics.finalize(carry.acc, p, ref, ctl.n_acc, h_min, stalled, certified=certified,
+                               int_tol=tm.atol + tm.rtol)
         out["err_max"] = ctl.err_max
         out["n_rejected"] = ctl.n_rej
         out["rk4_excess"] = out["rk4_stiffness_ratio"] = jnp.asarray(jnp.nan, dtype)  # no RK4 here
