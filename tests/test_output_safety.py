@@ -1,5 +1,7 @@
-"""Output safety (issue 14): --force never deletes a user's files, damaged chunks heal, resumes never
-mix code versions, and processes starting one sweep at the same moment all succeed.
+"""Output safety (issues 14 and 23): --force never deletes a user's files (only those a sweep or
+frontier recorded in its manifest, unchanged), damaged chunks heal, resumes never mix code versions,
+processes starting one sweep at the same moment all succeed, an --out that cannot be written is one
+line before anything runs, and plot says what it cannot read and writes the format its --out names.
 
 One uninterrupted 3x2 sweep (3 chunks of 2 cells, 0.02 s) is the reference every healed or raced
 run must reproduce exactly: same code, same devices, so every number and every attribute agrees
@@ -106,7 +108,7 @@ def test_force_replaces_only_the_sweeps_own_files(reference, tmp_path, capsys):
     shutil.copytree(reference, out)
     (out / "chunks" / "chunk_00002.npz.tmp123").write_bytes(b"half a chunk")  # left by a killed process
     assert main(["sweep", *AXES, "--horizon", "0.03", "--chunk", "2", "--quiet", "--force", "--out", str(out)]) == 0
-    assert sorted(os.listdir(out)) == ["chunks", "heatmaps", "results.nc", "study.json"]
+    assert sorted(os.listdir(out)) == ["chunks", "heatmaps", "manifest.json", "results.nc", "study.json"]
     assert sorted(os.listdir(out / "chunks")) == [f"chunk_0000{i}.npz" for i in range(3)]
     assert json.loads((out / "study.json").read_text())["config"]["horizon"] == 0.03
     assert load(out).attrs["horizon"] == 0.03
@@ -237,6 +239,10 @@ def test_processes_starting_one_sweep_at_the_same_moment_all_succeed(reference, 
         assert "wrote" in so
     assert not [f for f in os.listdir(out) if ".tmp" in f]
     xr.testing.assert_identical(load(out), load(reference))
+    # all three wrote chunks, results.nc and (the two CLI runs) the same heatmaps at once: the
+    # manifest kept every record, each with the bytes on disk (else --force would refuse a file)
+    owned, foreign = outdir.survey(str(out), E.SWEEP_LAYOUT, json.loads((out / "study.json").read_text()))
+    assert foreign is None and "heatmaps/status.png" in owned and "results.nc" in owned, foreign
 
 
 def test_a_different_study_racing_for_the_directory_is_refused(tmp_path):
@@ -248,3 +254,136 @@ def test_a_different_study_racing_for_the_directory_is_refused(tmp_path):
     assert outdir.claim(str(d), layout, {"config": {"horizon": 1.0}}) is True
     with pytest.raises(outdir.OutDirError, match="holds a different study"):
         outdir.claim(str(d), layout, {"config": {"horizon": 2.0}})
+
+
+# ----------------------------------------------------------------------------- issue 23: what --force may delete
+
+def _sha256(path):
+    import hashlib
+
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+FORCE_ARGV = ["sweep", *AXES, "--horizon", "0.03", "--chunk", "2", "--quiet", "--force"]  # another study: --force replaces
+
+
+def _no_rollout(monkeypatch):
+    """Make every rollout fail the test: a refusal must come before any simulation."""
+    from blfdsc_jax.sim import rollout as R
+
+    def run_flat(*a, **k):
+        raise AssertionError("a rollout ran")
+
+    monkeypatch.setattr(R, "run_flat", run_flat)
+
+
+def test_the_manifest_records_every_file_a_sweep_wrote_with_its_sha256(reference):
+    rec = json.loads((reference / "manifest.json").read_text())
+    written = {os.path.relpath(os.path.join(r, f), reference) for r, _, fs in os.walk(reference) for f in fs} \
+        - {"study.json", "manifest.json"}
+    assert written == {"results.nc", "chunks/chunk_00000.npz", "chunks/chunk_00001.npz", "chunks/chunk_00002.npz"}
+    assert rec["files"] == {rel: _sha256(reference / rel) for rel in written}
+
+
+def test_force_never_deletes_a_png_of_yours_in_heatmaps(reference, tmp_path, capsys, monkeypatch):
+    out = tmp_path / "sweep"
+    shutil.copytree(reference, out)
+    (out / "heatmaps").mkdir()
+    (out / "heatmaps" / "mine.png").write_text("x")
+    before = snapshot(out)
+    _no_rollout(monkeypatch)
+    msg = one_line_error(capsys, FORCE_ARGV + ["--out", str(out)])
+    assert "holds 'heatmaps/mine.png', which blfdsc did not write" in msg, msg
+    assert snapshot(out) == before
+
+
+def test_force_never_deletes_a_figure_blfdsc_plot_drew(reference, tmp_path, capsys, monkeypatch):
+    """`blfdsc plot` draws into a sweep's heatmaps/ by default; its figures are not recorded as the
+    sweep's, so --force refuses them instead of deleting them."""
+    out = tmp_path / "sweep"
+    shutil.copytree(reference, out)
+    assert main(["plot", str(out), "--x", "theta0", "--metric", "status", "--at", "k_zeta=7"]) == 0
+    drawn = capsys.readouterr().out.strip()
+    assert drawn == str(out / "heatmaps" / "status_vs_theta0_at_k_zeta=7.png")
+    before = snapshot(out)
+    _no_rollout(monkeypatch)
+    msg = one_line_error(capsys, FORCE_ARGV + ["--out", str(out)])
+    assert "holds 'heatmaps/status_vs_theta0_at_k_zeta=7.png', which blfdsc did not write" in msg, msg
+    assert snapshot(out) == before
+
+
+def test_force_refuses_a_file_changed_since_blfdsc_wrote_it(reference, tmp_path, capsys, monkeypatch):
+    out = tmp_path / "sweep"
+    shutil.copytree(reference, out)
+    with open(out / "results.nc", "ab") as fh:
+        fh.write(b"my edit")
+    before = snapshot(out)
+    _no_rollout(monkeypatch)
+    msg = one_line_error(capsys, FORCE_ARGV + ["--out", str(out)])
+    assert "holds 'results.nc', which changed since blfdsc wrote it" in msg, msg
+    assert snapshot(out) == before
+
+
+def test_force_deletes_exactly_the_recorded_files(reference, tmp_path):
+    """A figure the sweep recorded goes with --force (and so does a killed write's temporary of a
+    name the sweep writes); the new study then starts from an empty manifest."""
+    out = tmp_path / "sweep"
+    shutil.copytree(reference, out)
+    (out / "heatmaps").mkdir()
+    mf = outdir.Manifest(str(out), E.SWEEP_LAYOUT)
+    mf.write(str(out / "heatmaps" / "status.png"), b"\x89PNG drawn by the sweep")
+    (out / "heatmaps" / "blf_held.png.tmp4242").write_bytes(b"half a figure")
+    assert outdir.claim(str(out), E.SWEEP_LAYOUT, {"config": {"horizon": 1.0}}, force=True) is True
+    assert sorted(os.listdir(out)) == ["manifest.json", "study.json"]
+    assert json.loads((out / "manifest.json").read_text())["files"] == {}
+
+
+def test_a_directory_from_before_the_manifest_loses_only_the_names_a_sweep_writes(reference, tmp_path, capsys,
+                                                                                  monkeypatch):
+    """No manifest.json (an older blfdsc wrote it): --force deletes only results.nc, order.npy,
+    chunks/chunk_NNNNN.npz and the default heatmaps of the directory's own axes; anything else is refused."""
+    out = tmp_path / "old"
+    shutil.copytree(reference, out)
+    (out / "manifest.json").unlink(missing_ok=True)
+    (out / "heatmaps").mkdir()
+    for name in ("status.png", "blf_held.png", "mine.png"):
+        (out / "heatmaps" / name).write_bytes(b"\x89PNG")
+    before = snapshot(out)
+    _no_rollout(monkeypatch)
+    msg = one_line_error(capsys, FORCE_ARGV + ["--out", str(out)])
+    assert "holds 'heatmaps/mine.png', which blfdsc did not write" in msg, msg
+    assert snapshot(out) == before
+    (out / "heatmaps" / "mine.png").unlink()
+    (out / "heatmaps" / "status_vs_theta0.png").write_bytes(b"\x89PNG")  # a name only `blfdsc plot` gives
+    with pytest.raises(outdir.OutDirError, match="holds 'heatmaps/status_vs_theta0.png'"):
+        outdir.claim(str(out), E.SWEEP_LAYOUT, {"config": {"horizon": 1.0}}, force=True)
+    (out / "heatmaps" / "status_vs_theta0.png").unlink()
+    assert outdir.claim(str(out), E.SWEEP_LAYOUT, {"config": {"horizon": 1.0}}, force=True) is True
+    assert sorted(os.listdir(out)) == ["manifest.json", "study.json"]
+
+
+def test_resuming_a_directory_from_before_the_manifest_adopts_only_the_names_a_sweep_writes(reference, tmp_path):
+    out = tmp_path / "old"
+    shutil.copytree(reference, out)
+    (out / "manifest.json").unlink(missing_ok=True)
+    (out / "notes.txt").write_text("mine")
+    assert outdir.claim(str(out), E.SWEEP_LAYOUT, json.loads((out / "study.json").read_text())) is False  # resume
+    files = json.loads((out / "manifest.json").read_text())["files"]
+    assert sorted(files) == ["chunks/chunk_00000.npz", "chunks/chunk_00001.npz", "chunks/chunk_00002.npz",
+                             "results.nc"]
+    assert files["results.nc"] == _sha256(out / "results.nc")
+
+
+def test_frontier_force_never_deletes_a_png_of_yours_in_plots(tmp_path, capsys, monkeypatch):
+    from blfdsc_jax.study import frontier as F
+
+    out = tmp_path / "fr"
+    outdir.claim(str(out), F.FRONTIER_LAYOUT, {"config": {"along": "theta0"}})  # another frontier's directory
+    (out / "plots").mkdir()
+    (out / "plots" / "notes.png").write_text("x")
+    before = snapshot(out)
+    _no_rollout(monkeypatch)
+    msg = one_line_error(capsys, ["frontier", "--along", "k_zeta=1:2", "--horizon", "0.01", "--quiet", "--force",
+                                  "--out", str(out)])
+    assert "holds 'plots/notes.png', which blfdsc did not write" in msg, msg
+    assert snapshot(out) == before

@@ -282,7 +282,7 @@ def test_one_axis_gets_lines_and_a_status_strip_and_no_axis_no_heatmaps(tmp_path
     capsys.readouterr()
     assert main(["sweep", str(path), "--quiet", "--out", str(tmp_path / "cell")]) == 0
     assert "(one cell and no axes: no heatmaps)" in capsys.readouterr().out
-    assert sorted(os.listdir(tmp_path / "cell")) == ["chunks", "results.nc", "study.json"]
+    assert sorted(os.listdir(tmp_path / "cell")) == ["chunks", "manifest.json", "results.nc", "study.json"]
 
 
 def test_ctrl_c_says_the_finished_chunks_are_kept(tmp_path, capsys, monkeypatch):

@@ -1,9 +1,11 @@
 """What every sweep figure shares: cell geometry of a grid axis, tick labels, axis labels, the
-footer saying what was run, marking cells, and writing the PNG (:mod:`.heatmaps`, :mod:`.largest`).
+footer saying what was run, marking cells, and writing the PNG (:mod:`.heatmaps`, :mod:`.largest`,
+:mod:`.frontier_plots`).
 """
 
 from __future__ import annotations
 
+import io
 import json
 import os
 
@@ -11,10 +13,11 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.patches as mpatches  # noqa: E402
+import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from ..model import params as P  # noqa: E402
-from .figures import save_png  # noqa: E402
+from .outdir import atomic_write  # noqa: E402
 from .variables import attributes  # noqa: E402
 
 AXIS_LABELS = {
@@ -145,14 +148,20 @@ def _same(v, preset_value) -> bool:
     return bool(np.all(np.broadcast_to(a, np.broadcast_shapes(a.shape, b.shape)) == b))
 
 
-def save(fig, ax, ds, path: str, title: str) -> str:
+def save(fig, ax, ds, path: str, title: str, write=None) -> str:
     """Title the axes (the title, then the run's :func:`footer` on its own lines) and write the PNG
-    atomically (a per-process temporary name: several processes of one sweep may draw one file)."""
+    with ``write(path, bytes)``: default :func:`~.outdir.atomic_write` (``PATH.tmp<pid>``, then
+    renamed: several processes of one sweep may draw one file); a sweep passes its manifest's writer."""
     import textwrap
 
+    fmt = "png"
     lines = [w for line in (title + "\n" + footer(ds)).splitlines() for w in textwrap.wrap(line, 110) or [""]]
     ax.set_title("\n".join(lines), fontsize=9)
-    tmp = f"{path}.tmp{os.getpid()}.png"
-    save_png(fig, tmp, dpi=120)
-    os.replace(tmp, path)
+    buf = io.BytesIO()
+    try:
+        fig.savefig(buf, format=fmt, dpi=120, bbox_inches="tight")
+    finally:
+        plt.close(fig)
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    (write or atomic_write)(path, buf.getvalue())
     return path

@@ -41,10 +41,12 @@ def cells_hash(cells: np.ndarray) -> str:
 
 
 class ChunkStore:
-    """The chunk files of one sweep in ``chunk_dir``, expected to carry ``identity`` and ``study``."""
+    """The chunk files of one sweep in ``chunk_dir``, expected to carry ``identity`` and ``study``;
+    ``manifest``: the output directory's record of its files (:class:`~.outdir.Manifest`), where
+    each chunk written is recorded."""
 
-    def __init__(self, chunk_dir: str, identity: Mapping, study: str):
-        self.dir, self.identity, self.study = chunk_dir, dict(identity), study
+    def __init__(self, chunk_dir: str, identity: Mapping, study: str, manifest=None):
+        self.dir, self.identity, self.study, self.manifest = chunk_dir, dict(identity), study, manifest
 
     def path(self, c: int) -> str:
         return os.path.join(self.dir, f"chunk_{c:05d}.npz")
@@ -58,7 +60,7 @@ class ChunkStore:
                 "cells": cells_hash(cells), "checksum": checksum(arrays)}
         buf = io.BytesIO()
         np.savez(buf, **arrays, **{META: np.array(json.dumps(meta, sort_keys=True))})
-        atomic_write(self.path(c), buf.getvalue())
+        atomic_write(self.path(c), buf.getvalue(), record=self.manifest)
 
     def load(self, c: int, cells: np.ndarray) -> tuple[dict | None, str]:
         """(arrays, "") for a sound chunk ``c`` holding ``cells``, else (None, why it cannot be used)."""

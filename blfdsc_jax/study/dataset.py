@@ -21,9 +21,10 @@ from .variables import METRIC_INFO  # noqa: F401  (re-exported: the catalogue's 
 
 
 def assemble(st: Study, out_dir: str, parts, cfg, flat, devices=None, order=None, write: bool = True,
-             identity=None):
+             identity=None, record=None):
     """The labeled Dataset of a study from its chunks' arrays (``parts``, in chunk order); with
-    ``write`` it is also written to ``out_dir/results.nc`` atomically.
+    ``write`` it is also written to ``out_dir/results.nc`` atomically (recorded in ``record``, the
+    directory's :class:`~.outdir.Manifest`, if given).
 
     Every variable and coordinate carries ``long_name`` (and ``units`` where it is a number, CF
     flags where it is a code: :mod:`.variables`); the attributes record the study, the simulation
@@ -80,7 +81,8 @@ def assemble(st: Study, out_dir: str, parts, cfg, flat, devices=None, order=None
     if cfg.stiff:
         ds.attrs.update(rtol=float(cfg.rtol), atol=float(cfg.atol), sample_dt=float(cfg.sample_dt))
     if write:
-        atomic_write(os.path.join(out_dir, "results.nc"), bytes(ds.to_netcdf(engine="scipy", format="NETCDF3_64BIT")))
+        atomic_write(os.path.join(out_dir, "results.nc"), bytes(ds.to_netcdf(engine="scipy", format="NETCDF3_64BIT")),
+                     record=record)
     return ds
 
 

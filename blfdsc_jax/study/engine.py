@@ -2,9 +2,10 @@
 
 Cells are flattened, split into chunks of ``chunk`` lanes (the last padded), and each chunk runs
 through the same compiled program (:func:`blfdsc_jax.sim.schemes.compiled`).  The output directory
-is claimed first (:mod:`.outdir`: ``study.json`` written atomically before anything else), then
-completed chunks are persisted atomically under ``OUT/chunks`` with a checksum and the identity of
-what computed them (:mod:`.chunks`).  Rerunning the same study resumes: a chunk that is missing,
+is claimed first (:mod:`.outdir`: ``study.json`` written atomically before anything else; every
+file written there is recorded with its sha256 in ``manifest.json``, all that ``--force`` may
+delete), then completed chunks are persisted atomically under ``OUT/chunks`` with a checksum and
+the identity of what computed them (:mod:`.chunks`).  Rerunning the same study resumes: a chunk that is missing,
 unreadable, damaged or computed by other code is recomputed (one warning line each), so the
 assembled dataset (:mod:`.dataset`) is bit-identical to an uninterrupted run.  Several processes
 (``jax.distributed``) may share one output directory, each running its share of chunks.
@@ -12,11 +13,13 @@ assembled dataset (:mod:`.dataset`) is bit-identical to an uninterrupted run.  S
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import io
 import json
 import math
 import os
+import re
 import sys
 import time
 from dataclasses import dataclass, field
@@ -28,13 +31,43 @@ from ..sim import rollout as R
 from ..sim.devices import lane_devices
 from .chunks import ChunkStore
 from .dataset import assemble
-from .outdir import Layout, OutDirError, atomic_write, claim
+from .outdir import Layout, Manifest, OutDirError, claim
 from .progress import Progress, cells_speed, lane_steps_speed
 from .spec import Study, StudyError, check_cells, check_study, grid_values, invalid_reasons
 
+
+
+def _sweep_writes(rel: str, marker) -> bool:
+    """The exact names a sweep writes: results.nc, order.npy, chunks/chunk_NNNNN.npz, and in
+    heatmaps/ the default figures of the directory's axes (its ``[[heatmap]]`` entries are not in
+    study.json, so their files cannot be told from yours or ``blfdsc plot``'s)."""
+    if rel in ("results.nc", "order.npy"):
+        return True
+    folder, _, name = rel.partition("/")
+    if folder == "chunks":
+        return re.fullmatch(r"chunk_\d{5}\.npz", name) is not None
+    if folder == "heatmaps":
+        axes = (marker.get("config") or {}).get("axes") if isinstance(marker, dict) else None
+        return name in _default_heatmaps(json.dumps(axes))
+    return False
+
+
+@functools.lru_cache(maxsize=16)
+def _default_heatmaps(axes_json: str) -> frozenset:
+    from .views import PlotError, study_plots
+
+    try:
+        axes = {a["name"]: np.asarray(a["values"], float) for a in json.loads(axes_json) or ()}
+        return frozenset(name for name, _ in study_plots([], axes))
+    except (PlotError, KeyError, TypeError, ValueError):
+        return frozenset()
+
+
 SWEEP_LAYOUT = Layout("sweep", "study.json", files=("results.nc", "order.npy"),
-                      dirs={"chunks": ("chunk_*.npz",), "heatmaps": ("*.png",)})
-"""Everything a sweep writes into its output directory (and all that ``--force`` may remove)."""
+                      dirs={"chunks": ("chunk_NNNNN.npz",), "heatmaps": ("*.png",)}, manifest="manifest.json",
+                      writes=_sweep_writes)
+"""Everything a sweep writes into its output directory: ``--force`` removes the files it recorded in
+manifest.json (in a directory older than that record: the exact names of :func:`_sweep_writes`)."""
 
 
 @dataclass
@@ -101,7 +134,7 @@ def cell_order(st: Study, plan: Plan, out_dir: str) -> np.ndarray:
     order = np.argsort(-np.where(np.isfinite(h0), h0, -np.inf), kind="stable")
     buf = io.BytesIO()
     np.save(buf, order)
-    atomic_write(path, buf.getvalue())
+    Manifest(out_dir, SWEEP_LAYOUT).write(path, buf.getvalue())
     return order
 
 
@@ -130,7 +163,8 @@ def run_study(st: Study, out_dir: str, *, force: bool = False, progress: bool = 
     plan = plan or plan_study(st)
     fingerprint = claim_out_dir(st, out_dir, force)
     order = cell_order(st, plan, out_dir)
-    store = ChunkStore(os.path.join(out_dir, "chunks"), identity(st.dtype, devs[0]), fingerprint)
+    manifest = Manifest(out_dir, SWEEP_LAYOUT)  # every file written below is recorded there
+    store = ChunkStore(os.path.join(out_dir, "chunks"), identity(st.dtype, devs[0]), fingerprint, manifest)
     os.makedirs(store.dir, exist_ok=True)
     runner = _Chunks(st, plan, store, order, devs, progress, stream, report)
     t = _lap(report, "plan", t)
@@ -140,12 +174,12 @@ def run_study(st: Study, out_dir: str, *, force: bool = False, progress: bool = 
         parts.update(runner.run([c for c in range(runner.n) if c not in parts]))  # the others': verified too
     t = _lap(report, "chunks", t)
     ds = assemble(st, out_dir, [parts[c] for c in range(runner.n)], plan.cfg, plan.flat, devs, order,
-                  write=pi == 0, identity=store.identity)
+                  write=pi == 0, identity=store.identity, record=manifest)
     t = _lap(report, "write", t)
     if heatmaps and pi == 0:
         from . import heatmaps as H  # matplotlib only when drawing
 
-        H.study_heatmaps(ds, os.path.join(out_dir, "heatmaps"), st)
+        H.study_heatmaps(ds, os.path.join(out_dir, "heatmaps"), st, write=manifest.write)
         _lap(report, "heatmaps", t)
     return ds
 

@@ -39,11 +39,14 @@ import numpy as np
 from ..model import params as P
 from ..sim import rollout as R
 from ..sim.config import STATUS
-from .outdir import Layout, OutDirError, atomic_write, claim
+from .outdir import Layout, Manifest, OutDirError, atomic_write, claim
 from .spec import Study, StudyError, check_study, grid_values
 
-FRONTIER_LAYOUT = Layout("frontier", "frontier.json", files=("frontier.nc", "state.npz"), dirs={"plots": ("*.png",)})
-"""Everything a frontier writes into its output directory (and all that ``--force`` may remove)."""
+FRONTIER_WRITES = ("frontier.nc", "state.npz", "plots/frontier.png")
+FRONTIER_LAYOUT = Layout("frontier", "frontier.json", files=("frontier.nc", "state.npz"), dirs={"plots": ("frontier.png",)},
+                         manifest="manifest.json", writes=lambda rel, marker: rel in FRONTIER_WRITES)
+"""Everything a frontier writes into its output directory: ``--force`` removes the files it recorded
+in manifest.json (in a directory older than that record: the exact names of FRONTIER_WRITES)."""
 STATE_FORMAT = 1
 
 _OPS = {"<=": operator.le, ">=": operator.ge, "<": operator.lt, ">": operator.gt, "==": operator.eq, "!=": operator.ne}
@@ -219,12 +222,13 @@ class State:
     ARRAYS = ("scan_values", "scan_holds", "scan_known", "scan_status", "cell", "crossing", "lo", "hi", "holds_lo",
               "status_lo", "status_hi", "resolved", "active")
 
-    def save(self, path: str, ident: dict) -> None:
+    def save(self, path: str, ident: dict, record: Manifest | None = None) -> None:
+        """Write the state atomically (recorded in ``record``, the directory's manifest, if given)."""
         buf = io.BytesIO()
         np.savez(buf, **{k: getattr(self, k) for k in self.ARRAYS},
                  meta=np.array(json.dumps({"scanned": self.scanned, "iterations": self.iterations,
                                            "rollouts": self.rollouts, "identity": ident}, sort_keys=True)))
-        atomic_write(path, buf.getvalue())
+        atomic_write(path, buf.getvalue(), record=record)
 
     @classmethod
     def load(cls, path: str, n_cells: int, scan_values: np.ndarray, ident: dict):
@@ -329,6 +333,7 @@ def run_frontier(fs: FrontierSpec, out_dir: str, *, force: bool = False, devices
     from ..provenance import identity
 
     ident = identity(plan.cfg.dtype)
+    manifest = Manifest(out_dir, FRONTIER_LAYOUT)  # every file written below is recorded there
     state_path = os.path.join(out_dir, "state.npz")
     say = progress or (lambda msg: None)
     st = State.load(state_path, plan.n_cells, plan.scan_values, ident)
@@ -348,7 +353,7 @@ def run_frontier(fs: FrontierSpec, out_dir: str, *, force: bool = False, devices
          st.resolved) = brackets_from_scan(st.scan_holds, st.scan_known, st.scan_status, plan.scan_values)
         st.active = st.resolved.copy()
         st.scanned, st.rollouts = True, int(cells.size)
-        st.save(state_path, ident)
+        st.save(state_path, ident, manifest)
     while True:
         width = st.hi - st.lo
         st.active &= width > fs.tol * np.maximum(1.0, np.abs(0.5 * (st.lo + st.hi)))
@@ -369,15 +374,13 @@ def run_frontier(fs: FrontierSpec, out_dir: str, *, force: bool = False, devices
         st.active[idx[~k]] = False
         st.iterations += 1
         st.rollouts += int(idx.size)
-        st.save(state_path, ident)
+        st.save(state_path, ident, manifest)
     ds = frontier_dataset(fs, plan, st)
-    tmp = os.path.join(out_dir, "frontier.nc.tmp" + str(os.getpid()))
-    ds.to_netcdf(tmp, engine="scipy", format="NETCDF3_64BIT")
-    os.replace(tmp, os.path.join(out_dir, "frontier.nc"))
+    manifest.write(os.path.join(out_dir, "frontier.nc"), bytes(ds.to_netcdf(engine="scipy", format="NETCDF3_64BIT")))
     if plots:
         from .frontier_plots import frontier_plots
 
-        frontier_plots(ds, os.path.join(out_dir, "plots"))
+        frontier_plots(ds, os.path.join(out_dir, "plots"), write=manifest.write)
     return ds
 
 

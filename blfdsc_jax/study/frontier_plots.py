@@ -22,16 +22,27 @@ UNRESOLVED = dict(facecolor="white", edgecolor="#555555", hatch="xxx")
 NO_CHANGE = dict(facecolor="#bdbdbd")
 
 
-def frontier_plots(ds, out_dir: str) -> list[str]:
-    """``frontier.png`` for a frontier over one or two other axes (none for zero or more than two)."""
+def frontier_plots(ds, out_dir: str, write=None) -> list[str]:
+    """``frontier.png`` for a frontier over one or two other axes (none for zero or more than two);
+    ``write(path, bytes)`` writes it (:func:`.canvas.save`)."""
+    path = frontier_plot(ds, os.path.join(out_dir, "frontier.png"), write)
+    return [path] if path else []
+
+
+def drawable(ds) -> bool:
+    """Can :func:`frontier_plot` draw this frontier (one or two other axes)?"""
+    return 1 <= len(ds["n_crossings"].dims) <= 2
+
+
+def frontier_plot(ds, path: str, write=None) -> str | None:
+    """The frontier's picture at ``path`` (PNG, PDF or SVG by its extension); None, drawing
+    nothing, for a frontier over zero or more than two other axes."""
     along = ds.attrs["along"]
     dims = list(ds["n_crossings"].dims)
-    if not 1 <= len(dims) <= 2:
-        return []
+    if not drawable(ds):
+        return None
     first = ds.isel(crossing=0)
     title = f"{ds.attrs.get('title', '')}: where '{ds.attrs['outcome']}' changes along {along} (first crossing)"
-    os.makedirs(out_dir, exist_ok=True)
-    path = os.path.join(out_dir, "frontier.png")
     get = lambda k: np.asarray(first[k].transpose(*dims).values)  # noqa: E731
     mid, lo, hi, res = get("frontier").astype(float), get("frontier_lo").astype(float), \
         get("frontier_hi").astype(float), get("resolved").astype(bool)
@@ -68,4 +79,4 @@ def frontier_plots(ds, out_dir: str) -> list[str]:
         ax.legend(handles=[mpatches.Patch(label="unresolved bracket (not a boundary)", **UNRESOLVED),
                            mpatches.Patch(label="no change in the range", **NO_CHANGE)],
                   loc="upper center", bbox_to_anchor=(0.5, -0.13), ncol=2, fontsize=8, frameon=False)
-    return [canvas.save(fig, ax, ds, path, title)]
+    return canvas.save(fig, ax, ds, path, title, write)

@@ -79,14 +79,15 @@ def style(ds, view: View) -> tuple[str, str, float | None]:
     return title, kind, level
 
 
-def heatmap(ds, view: View, path: str, title_prefix: str = "") -> str:
-    """Draw one view as a PNG at ``path`` (written atomically): a heatmap over x and y, or along
-    x alone a line (numbers) or a one-row strip (booleans, status, codes)."""
+def heatmap(ds, view: View, path: str, title_prefix: str = "", write=None) -> str:
+    """Draw one view at ``path`` (PNG, PDF or SVG by its extension; written atomically, or with
+    ``write(path, bytes)``, :func:`.canvas.save`): a heatmap over x and y, or along x alone a line
+    (numbers) or a one-row strip (booleans, status, codes)."""
     sl = slice_view(ds, view)
     title, kind, level = style(ds, view)
     full_title = (title_prefix + ": " if title_prefix else "") + title + (f"\n{sl.text}" if sl.text else "")
     if view.y is None and kind not in ("bool", "flag"):
-        return _line(ds, view, sl, path, full_title, kind, level)
+        return _line(ds, view, sl, path, full_title, kind, level, write)
     fig, ax = plt.subplots(figsize=(7.8, 5.6) if view.y else (7.8, 2.8))
     xs, xe = canvas.set_axis(ax, "x", view.x, sl.xs)
     if view.y:
@@ -109,7 +110,7 @@ def heatmap(ds, view: View, path: str, title_prefix: str = "") -> str:
     if legend:
         ax.legend(handles=legend, loc="upper center", bbox_to_anchor=(0.5, -0.13 if view.y else -0.35),
                   ncol=min(3, len(legend)), fontsize=8, frameon=False)
-    return canvas.save(fig, ax, ds, path, full_title)
+    return canvas.save(fig, ax, ds, path, full_title, write)
 
 
 def _codes(ax, ds, view, vals, xe, ye):
@@ -195,7 +196,7 @@ def _marks(ax, sl, kind, xs, ys, xe, ye):
     return legend
 
 
-def _line(ds, view, sl, path, title, kind, level) -> str:
+def _line(ds, view, sl, path, title, kind, level, write=None) -> str:
     """One shown axis, a number: the value against the axis, with the same marks as a heatmap."""
     fig, ax = plt.subplots(figsize=(7.8, 4.2))
     xs, xe = canvas.set_axis(ax, "x", view.x, sl.xs)
@@ -221,12 +222,13 @@ def _line(ds, view, sl, path, title, kind, level) -> str:
     ax.grid(alpha=0.3)
     ax.legend(handles=legend, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=min(3, len(legend)),
               fontsize=8, frameon=False)
-    return canvas.save(fig, ax, ds, path, title)
+    return canvas.save(fig, ax, ds, path, title, write)
 
 
-def study_heatmaps(ds, out_dir: str, study=None) -> list[str]:
+def study_heatmaps(ds, out_dir: str, study=None, write=None) -> list[str]:
     """The study's figures: its ``[[heatmap]]`` entries, or the standard set over its first two axes
-    (one axis: lines and strips; no axis: none).  Returns the paths written."""
+    (one axis: lines and strips; no axis: none).  Returns the paths written.  ``write(path, bytes)``
+    writes each file (a sweep records them in its manifest; default: :func:`~.outdir.atomic_write`)."""
     axes = {d: ds[d].values for d in ds["status"].dims}
     if not axes:
         return []
@@ -237,7 +239,7 @@ def study_heatmaps(ds, out_dir: str, study=None) -> list[str]:
     for name, plot in plots:
         path = os.path.join(out_dir, name)
         if isinstance(plot, Largest):
-            paths.append(largest_heatmap(ds, plot, path, title_prefix=prefix))
+            paths.append(largest_heatmap(ds, plot, path, title_prefix=prefix, write=write))
         else:
-            paths.append(heatmap(ds, plot, path, title_prefix=prefix))
+            paths.append(heatmap(ds, plot, path, title_prefix=prefix, write=write))
     return paths

@@ -46,7 +46,7 @@ def largest_passing(ds, along: str, require=DEFAULT_REQUIRE):
     return xr.DataArray(out, dims=dims, coords=coords), xr.DataArray(lower, dims=dims, coords=coords)
 
 
-def largest_heatmap(ds, spec: Largest, path: str, title_prefix: str = "") -> str:
+def largest_heatmap(ds, spec: Largest, path: str, title_prefix: str = "", write=None) -> str:
     """Heatmap of :func:`largest_passing` (cells where the limit is only a lower bound hatched)."""
     x, y = spec.x, spec.y
     sub = ds.sel(dict(spec.at), method="nearest") if spec.at else ds
@@ -79,4 +79,4 @@ def largest_heatmap(ds, spec: Largest, path: str, title_prefix: str = "") -> str
     title = ((title_prefix + ": " if title_prefix else "")
              + f"largest {spec.along} with {' and '.join(spec.require)} for every smaller value"
              + (f"\nworst case over {', '.join(others)}" if others else "") + (f"\n{at}" if at else ""))
-    return canvas.save(fig, ax, ds, path, title)
+    return canvas.save(fig, ax, ds, path, title, write)

@@ -1,17 +1,26 @@
 """Output directories a command owns: claimed by an identity file, reused, or replaced safely.
 
-A command that writes a directory (``blfdsc sweep``; later ones such as ``frontier``) describes
-what it writes with a :class:`Layout`: a *marker* file holding the identity of what the directory
-is for (a sweep's ``study.json``), written atomically before anything else, plus the files and
-folders it creates.  :func:`claim` then
+A command that writes a directory (``blfdsc sweep``, ``blfdsc frontier``) describes what it writes
+with a :class:`Layout`: a *marker* file holding the identity of what the directory is for (a
+sweep's ``study.json``), written atomically before anything else, plus the files and folders it
+creates.  :func:`claim` then
 
 * creates the directory with its marker, or reuses it when the marker holds the same identity
   (a resume; several processes starting at the same moment all succeed: the marker is created
   exclusively, and a process that finds a directory holding only another process's half-written
   marker claims it the same way and then verifies);
 * refuses a directory holding another identity, saying what differs, unless ``force``;
-* with ``force`` removes only the layout's own entries, and only in a directory its marker
+* with ``force`` removes only files the command wrote, and only in a directory its marker
   identifies; a directory with anything else in it (or no marker) is refused, naming an entry.
+
+Which files the command wrote: a layout with a ``manifest`` (sweeps, frontiers) records every file
+it writes there, with its sha256, in that JSON file (:class:`Manifest`, rewritten atomically under
+a lock on the marker), and a file counts as the command's only while its bytes still have the
+recorded hash; anything else (a file of yours, one ``blfdsc plot`` drew, one you edited) is refused.
+A directory written before manifests existed (no manifest file) counts only the exact names the
+command writes (:attr:`Layout.writes`) as its own, and gets its manifest from those on a resume.
+A layout without a manifest (the example scripts') owns its exact file names and its folders'
+patterns.  Temporary files ``NAME.tmp<pid>`` of a killed write count with their ``NAME``.
 
 Files are written with :func:`atomic_write` (a temporary name in the same folder, then
 ``os.replace``), so an interrupted write never leaves a partial file under a final name.
@@ -19,17 +28,20 @@ Files are written with :func:`atomic_write` (a temporary name in the same folder
 
 from __future__ import annotations
 
+import contextlib
+import errno
 import fnmatch
+import hashlib
 import json
 import os
 import re
-import shutil
 import time
 from dataclasses import dataclass, field
-from typing import Any, Mapping
+from typing import Any, Callable, Mapping
 
 TMP = ".tmp"
 """Temporary files are ``<final name>.tmp<pid>``: per process, because several may share a directory."""
+MANIFEST_FORMAT = 1
 
 
 class OutDirError(ValueError):
@@ -43,66 +55,258 @@ class Layout:
     ``marker``: the identity file; ``files``: other top-level files; ``dirs``: folders, each with
     the glob patterns of the entries the command writes inside it.  Temporary versions
     (``NAME.tmp<pid>``, :func:`atomic_write`) of all of them are the command's too.
+
+    ``manifest``: the name of the file recording what was written (:class:`Manifest`; None: no
+    record, the names and patterns above decide).  ``writes(path, marker)``: with a manifest, is
+    ``path`` (relative, ``/``-separated) an exact name the command writes into a directory whose
+    marker holds ``marker``?  It decides for directories written before the manifest existed and
+    for temporaries; without it the names and patterns above do.
     """
 
     what: str  # "sweep": used in messages
     marker: str
     files: tuple[str, ...] = ()
     dirs: Mapping[str, tuple[str, ...]] = field(default_factory=dict)
+    manifest: str | None = None
+    writes: Callable[[str, Mapping], bool] | None = None
 
     def describe(self) -> str:
         return ", ".join([self.marker, *self.files] + [f"{d}/{'|'.join(p)}" for d, p in self.dirs.items()])
 
-    def owns(self, name: str) -> bool:
-        """Is a top-level entry ``name`` one this layout writes (or a temporary ``NAME.tmp<pid>`` of one)?"""
-        m = re.fullmatch(rf"(.+){re.escape(TMP)}\d+", name)
-        return (m.group(1) if m else name) in (self.marker, *self.files) or name in self.dirs
+    def named(self, rel: str, marker: Mapping | None) -> bool:
+        """Is ``rel`` (not a temporary) one of the names this layout writes (:attr:`writes`, else the
+        files and the folders' patterns)?"""
+        if self.writes is not None:
+            return bool(self.writes(rel, marker or {}))
+        folder, _, name = rel.rpartition("/")
+        if not folder:
+            return rel in self.files
+        return folder in self.dirs and any(fnmatch.fnmatch(name, p) for p in self.dirs[folder])
 
 
-def atomic_write(path: str, data: bytes | str) -> None:
+def untemp(name: str) -> str:
+    """``NAME`` for a temporary ``NAME.tmp<pid>``, else ``name`` itself."""
+    m = re.fullmatch(rf"(.+){re.escape(TMP)}\d+", name)
+    return m.group(1) if m else name
+
+
+def make_dir(path: str) -> list[str]:
+    """Create directory ``path`` and its missing parents; returns those created (outermost first).
+
+    :class:`OutDirError` (``cannot create directory PATH: WHY``, nothing left behind: the parents it
+    made are removed again) when that fails, and ``cannot write in directory PATH`` for an existing
+    one this process may not write in.
+    """
+    if os.path.isdir(path):
+        if not os.access(path, os.W_OK | os.X_OK):
+            raise OutDirError(f"cannot write in directory {path!r}: {os.strerror(errno.EACCES)}")
+        return []
+    if os.path.lexists(path):
+        raise OutDirError(f"cannot create directory {path!r}: it exists and is not a directory")
+    missing, p = [], os.path.abspath(path)
+    while not os.path.lexists(p):
+        missing.append(p)
+        p = os.path.dirname(p)
+    created = []
+    try:
+        for d in reversed(missing):
+            try:
+                os.mkdir(d)
+            except FileExistsError:  # another process made it meanwhile (a distributed sweep's)
+                if not os.path.isdir(d):
+                    raise
+                continue
+            created.append(d)
+    except OSError as e:
+        for d in reversed(created):
+            with contextlib.suppress(OSError):
+                os.rmdir(d)
+        raise OutDirError(f"cannot create directory {path!r}: {e.strerror}") from None
+    return created
+
+
+def atomic_write(path: str, data: bytes | str, record: "Manifest | None" = None) -> None:
     """Write ``data`` to ``path`` so that ``path`` is either absent, the old file or the whole new one.
+
+    ``record``: the manifest of the output directory ``path`` lies in; the file's sha256 is recorded
+    there (under its lock, just before the file takes its final name).  A failed write removes its
+    temporary file.
 
     Test hook: ``BLFDSC_TEST_KILL_MID_WRITE=<file name>`` kills the process with SIGKILL after
     half of that file's bytes reached the disk (the interrupted write the tests check).
     """
-    raw = data.encode() if isinstance(data, str) else data
+    raw = data.encode() if isinstance(data, str) else bytes(data)
     tmp = f"{path}{TMP}{os.getpid()}"
-    with open(tmp, "wb") as fh:
-        if os.environ.get("BLFDSC_TEST_KILL_MID_WRITE") == os.path.basename(path):
-            fh.write(raw[: len(raw) // 2])
+    try:
+        with open(tmp, "wb") as fh:
+            if os.environ.get("BLFDSC_TEST_KILL_MID_WRITE") == os.path.basename(path):
+                fh.write(raw[: len(raw) // 2])
+                fh.flush()
+                os.fsync(fh.fileno())
+                os.kill(os.getpid(), 9)
+            fh.write(raw)
             fh.flush()
             os.fsync(fh.fileno())
-            os.kill(os.getpid(), 9)
-        fh.write(raw)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
+        if record is None:
+            os.replace(tmp, path)
+        else:
+            record.replace(tmp, path, hashlib.sha256(raw).hexdigest())
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.remove(tmp)
+        raise
 
 
-def foreign_entries(out_dir: str, layout: Layout) -> list[str]:
-    """Entries of ``out_dir`` (relative paths, sorted) that ``layout`` does not write."""
-    out = []
+def sha256_of(path: str) -> str:
+    """The sha256 of a file's bytes (hex)."""
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+class Manifest:
+    """The record of the files a command wrote into its output directory: relative path → sha256,
+    in ``layout.manifest`` (JSON ``{"format": 1, "files": {...}}``, always rewritten atomically).
+
+    Updates hold an exclusive ``flock`` on the marker file, so several processes writing one
+    directory (a distributed sweep) never lose each other's records; where the filesystem has no
+    locks, a lost record only makes ``--force`` refuse that file (never delete one it should not).
+    """
+
+    def __init__(self, out_dir: str, layout: Layout):
+        if not layout.manifest:
+            raise ValueError(f"the {layout.what} layout keeps no manifest")
+        self.dir, self.layout = out_dir, layout
+        self.path = os.path.join(out_dir, layout.manifest)
+
+    def read(self) -> dict[str, str] | None:
+        """The recorded files; None if the directory has no manifest (written before manifests)."""
+        try:
+            with open(self.path) as fh:
+                text = fh.read()
+        except FileNotFoundError:
+            return None
+        except OSError as e:
+            raise OutDirError(f"output directory {self.dir!r}: cannot read {self.layout.manifest} ({e.strerror})") from None
+        try:
+            rec = json.loads(text)
+        except ValueError:
+            rec = None
+        files = rec.get("files") if isinstance(rec, dict) and rec.get("format") == MANIFEST_FORMAT else None
+        if not isinstance(files, dict) or not all(isinstance(v, str) for v in files.values()):
+            raise OutDirError(f"output directory {self.dir!r}: {self.layout.manifest} is not a blfdsc manifest; "
+                              "choose another --out")
+        return files
+
+    def _save(self, files: Mapping[str, str]) -> None:
+        atomic_write(self.path, json.dumps({"format": MANIFEST_FORMAT, "files": dict(sorted(files.items()))},
+                                           indent=1) + "\n")
+
+    def relative(self, path: str) -> str:
+        rel = os.path.relpath(os.path.abspath(path), os.path.abspath(self.dir))
+        if rel == os.pardir or rel.startswith(os.pardir + os.sep) or os.path.isabs(rel):
+            raise ValueError(f"{path!r} is not inside {self.dir!r}")
+        return rel.replace(os.sep, "/")
+
+    @contextlib.contextmanager
+    def locked(self):
+        """Hold the directory's lock (an exclusive flock on the marker) while the block runs."""
+        try:
+            import fcntl
+
+            fd = os.open(os.path.join(self.dir, self.layout.marker), os.O_RDWR)
+        except (ImportError, OSError):
+            yield  # no marker (yet) or no locks here: unlocked; see the class docstring
+            return
+        try:
+            with contextlib.suppress(OSError):
+                fcntl.flock(fd, fcntl.LOCK_EX)
+            yield
+        finally:
+            os.close(fd)
+
+    def replace(self, tmp: str, path: str, sha256: str) -> None:
+        """Record ``path`` with ``sha256``, then move the finished ``tmp`` there (one locked step)."""
+        rel = self.relative(path)
+        with self.locked():
+            files = self.read() or {}
+            files[rel] = sha256
+            self._save(files)
+            os.replace(tmp, path)
+
+    def write(self, path: str, data: bytes | str) -> None:
+        """:func:`atomic_write` of ``data`` to ``path`` (inside the directory), recorded here."""
+        atomic_write(path, data, record=self)
+
+    def adopt(self, marker: Mapping) -> None:
+        """Give a directory without a manifest one: the files present that carry a name the layout
+        writes (:meth:`Layout.named`, for a directory of ``marker``), with their hashes (none for a
+        new directory).  An existing manifest is kept as it is."""
+        with self.locked():
+            if self.read() is not None:
+                return
+            owned, _ = survey(self.dir, self.layout, marker, legacy=True, first=False)
+            self._save({rel: sha256_of(os.path.join(self.dir, rel)) for rel in owned if untemp(rel) == rel})
+
+
+def survey(out_dir: str, layout: Layout, marker: Mapping | None, legacy: bool = False,
+           first: bool = True) -> tuple[list[str], tuple[str, str] | None]:
+    """(the files of ``out_dir`` the layout's command wrote, an entry it did not and why: "not
+    written" or "changed") for ``--force``: relative paths, sorted; the marker and the manifest
+    themselves are left out (their temporaries are in).  ``first``: stop at the first other entry.
+
+    ``legacy``: decide by name, as for a directory without a manifest, whether it has one or not.
+    """
+    files = None if legacy or not layout.manifest else Manifest(out_dir, layout).read()
+    names_only = files is None
+    owned, foreign = [], None
+
+    def why_not(rel: str, full: str) -> str | None:
+        if os.path.islink(full) or not os.path.isfile(full):
+            return "not written"
+        folder, _, name = rel.rpartition("/")
+        base = f"{folder}/{untemp(name)}" if folder else untemp(name)
+        if base != rel:  # a killed write's temporary: the command's if its final name is
+            ours = base in (layout.marker, layout.manifest) or layout.named(base, marker) \
+                or (not names_only and base in files)
+            return None if ours else "not written"
+        if names_only:
+            return None if layout.named(rel, marker) else "not written"
+        if rel not in files:
+            return "not written"
+        return None if sha256_of(full) == files[rel] else "changed"
+
     for name in sorted(os.listdir(out_dir)):
         full = os.path.join(out_dir, name)
-        if name in layout.dirs and os.path.isdir(full) and not os.path.islink(full):
-            pats = [p for p in layout.dirs[name]] + [p + TMP + "[0-9]*" for p in layout.dirs[name]]
-            out += [f"{name}/{e}" for e in sorted(os.listdir(full))
-                    if not (os.path.isfile(os.path.join(full, e)) and any(fnmatch.fnmatch(e, p) for p in pats))]
-        elif not (layout.owns(name) and name not in layout.dirs and os.path.isfile(full)):
-            out.append(name + ("/" if os.path.isdir(full) else ""))
-    return out
-
-
-def remove_owned(out_dir: str, layout: Layout) -> None:
-    """Delete the layout's entries except the marker (call only after :func:`foreign_entries` is empty)."""
-    for name in os.listdir(out_dir):
-        full = os.path.join(out_dir, name)
-        if name == layout.marker:
+        if name in (layout.marker, layout.manifest):
             continue
-        if name in layout.dirs:
-            shutil.rmtree(full)
-        elif layout.owns(name):
-            os.remove(full)
+        if name in layout.dirs and os.path.isdir(full) and not os.path.islink(full):
+            entries = [(f"{name}/{e}", os.path.join(full, e)) for e in sorted(os.listdir(full))]
+        else:
+            entries = [(name, full)]
+        for rel, path in entries:
+            why = why_not(rel, path)
+            if why is None:
+                owned.append(rel)
+            elif foreign is None:
+                foreign = (rel + ("/" if os.path.isdir(path) and not os.path.islink(path) else ""), why)
+                if first:
+                    return owned, foreign
+    return owned, foreign
+
+
+def remove_owned(out_dir: str, owned, layout: Layout) -> None:
+    """Delete the files ``owned`` (from :func:`survey`), then the layout's folders left empty."""
+    for rel in owned:
+        with contextlib.suppress(FileNotFoundError):
+            os.remove(os.path.join(out_dir, rel))
+    for name in layout.dirs:
+        full = os.path.join(out_dir, name)
+        if os.path.isdir(full) and not os.path.islink(full):
+            with contextlib.suppress(OSError):  # not empty: something arrived meanwhile; it stays
+                os.rmdir(full)
 
 
 def read_marker(out_dir: str, layout: Layout) -> dict | None:
@@ -129,7 +333,8 @@ def claim(out_dir: str, layout: Layout, marker: Mapping[str, Any], *, force: boo
     """Make ``out_dir`` the directory of ``marker`` (a JSON-able dict whose ``"config"`` is the identity).
 
     Returns True when the directory was created (or replaced with ``force``), False when it already
-    was this identity's (resume).  Raises :class:`OutDirError` (nothing changed) otherwise.
+    was this identity's (resume).  Raises :class:`OutDirError` (nothing changed) otherwise, also
+    when the directory cannot be created or written.
     """
     if os.path.exists(out_dir) and not os.path.isdir(out_dir):
         raise OutDirError(f"output directory {out_dir!r} is a file")
@@ -143,22 +348,52 @@ def claim(out_dir: str, layout: Layout, marker: Mapping[str, Any], *, force: boo
                               f"blfdsc {layout.what}'s, and --force removes only a {layout.what}'s own files; "
                               "choose another --out")
         if _create_marker(out_dir, layout, marker):
+            _adopt(out_dir, layout, marker)
             return True
         return claim(out_dir, layout, marker, force=force)  # lost the race: verify the winner's marker
     if existing["config"] == marker["config"]:
+        _adopt(out_dir, layout, existing)  # a directory written before manifests: its own names become recorded
         return False
     if not force:
         raise OutDirError(f"output directory {out_dir!r} holds a different {_noun(layout)} "
                           f"({differences(existing['config'], marker['config'])}); "
                           "use --force to replace it or --out to choose another")
-    foreign = foreign_entries(out_dir, layout)
+    owned, foreign = survey(out_dir, layout, existing)
     if foreign:
-        raise OutDirError(f"output directory {out_dir!r} holds {foreign[0]!r}, which blfdsc did not write; "
-                          f"--force removes only a {layout.what}'s own files ({layout.describe()}): "
-                          "move it away or choose another --out")
-    remove_owned(out_dir, layout)
-    atomic_write(os.path.join(out_dir, layout.marker), _dump(marker))
+        raise OutDirError(_foreign_message(out_dir, layout, *foreign))
+    try:
+        remove_owned(out_dir, owned, layout)
+        if layout.manifest:
+            Manifest(out_dir, layout)._save({})
+        atomic_write(os.path.join(out_dir, layout.marker), _dump(marker))
+    except OSError as e:
+        raise OutDirError(f"output directory {out_dir!r}: cannot replace it ({e.strerror})") from None
     return True
+
+
+def _foreign_message(out_dir: str, layout: Layout, entry: str, why: str) -> str:
+    head = f"output directory {out_dir!r} holds {entry!r}, "
+    if why == "changed":
+        head += (f"which changed since blfdsc wrote it (its sha256 is not the one in {layout.manifest}), "
+                 "so it counts as yours")
+    else:
+        head += "which blfdsc did not write"
+    if not layout.manifest:
+        rule = f"--force removes only a {layout.what}'s own files ({layout.describe()})"
+    elif os.path.exists(os.path.join(out_dir, layout.manifest)):
+        rule = f"--force removes only the files a {layout.what} recorded in {layout.manifest}"
+    else:
+        rule = (f"--force removes only the names a {layout.what} writes from a directory older than "
+                f"{layout.manifest}")
+    return f"{head}; {rule}: move it away or choose another --out"
+
+
+def _adopt(out_dir: str, layout: Layout, marker: Mapping) -> None:
+    if layout.manifest:
+        try:
+            Manifest(out_dir, layout).adopt(marker)
+        except OSError as e:
+            raise OutDirError(f"output directory {out_dir!r}: cannot write {layout.manifest} ({e.strerror})") from None
 
 
 def _noun(layout: Layout) -> str:
@@ -175,13 +410,21 @@ def _create_marker(out_dir: str, layout: Layout, marker) -> bool:
     Test hook: ``BLFDSC_TEST_CLAIM_PAUSE=<path>`` waits (at most 120 s) between the two steps,
     with the directory holding only the half-made marker, until ``path`` exists.
     """
-    os.makedirs(out_dir, exist_ok=True)
+    created = make_dir(out_dir)
     path = os.path.join(out_dir, layout.marker)
     tmp = f"{path}{TMP}{os.getpid()}"
-    with open(tmp, "w") as fh:
-        fh.write(_dump(marker))
-        fh.flush()
-        os.fsync(fh.fileno())
+    try:
+        with open(tmp, "w") as fh:
+            fh.write(_dump(marker))
+            fh.flush()
+            os.fsync(fh.fileno())
+    except OSError as e:
+        with contextlib.suppress(OSError):
+            os.remove(tmp)
+        for d in reversed(created):
+            with contextlib.suppress(OSError):
+                os.rmdir(d)
+        raise OutDirError(f"output directory {out_dir!r}: cannot write {layout.marker} ({e.strerror})") from None
     pause = os.environ.get("BLFDSC_TEST_CLAIM_PAUSE")
     if pause:
         t0 = time.monotonic()
