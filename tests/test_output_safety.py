@@ -387,3 +387,31 @@ def test_frontier_force_never_deletes_a_png_of_yours_in_plots(tmp_path, capsys, 
                                   "--out", str(out)])
     assert "holds 'plots/notes.png', which blfdsc did not write" in msg, msg
     assert snapshot(out) == before
+# ----------------------------------------------------------------------------- issue 23: --out that cannot be made
+
+BAD_OUT = [
+    (["sweep", *AXES, *FAST], "/proc/blfdsc_out", "--out: cannot create directory '/proc/blfdsc_out': "
+                                                  "No such file or directory"),
+    (["sweep", *AXES, *FAST], "/dev/null/x", "--out: cannot create directory '/dev/null/x': Not a directory"),
+    (["frontier", "--along", "k_zeta=1:2", "--horizon", "0.01", "--quiet"], "/proc/fr",
+     "--out: cannot create directory '/proc/fr': No such file or directory"),
+]
+
+
+@pytest.mark.parametrize("argv,out,msg", BAD_OUT, ids=["sweep-proc", "sweep-devnull", "frontier-proc"])
+def test_an_output_directory_that_cannot_be_made_is_one_line(argv, out, msg, capsys, monkeypatch):
+    _no_rollout(monkeypatch)
+    assert one_line_error(capsys, [*argv, "--out", out]) == f"blfdsc: error: {msg}"
+
+
+def test_an_output_directory_that_cannot_be_made_leaves_nothing(tmp_path, capsys, monkeypatch):
+    """Under a file; or a name too long, after its parent was created: that parent is removed again."""
+    (tmp_path / "file.txt").write_text("mine")
+    _no_rollout(monkeypatch)
+    for out, why in ((tmp_path / "file.txt" / "out", "Not a directory"),
+                     (tmp_path / "new" / ("x" * 300), "File name too long")):
+        msg = one_line_error(capsys, ["sweep", *AXES, *FAST, "--out", str(out)])
+        assert msg == f"blfdsc: error: --out: cannot create directory {str(out)!r}: {why}", msg
+        assert snapshot(tmp_path) == {"file.txt": b"mine"} and os.listdir(tmp_path) == ["file.txt"]
+
+

@@ -73,6 +73,18 @@ def parse_time(name: str, text: str | None, default: float | None) -> float | No
     return v
 
 
+def make_out_dir(path: str, option: str = "--out") -> None:
+    """Create an output directory (and its parents) before anything runs, so that one that cannot
+    be made or written is one line naming ``option`` (``--out: cannot create directory '/proc/x':
+    No such file or directory``), with nothing left behind, not a traceback after the work."""
+    from ..study.outdir import OutDirError, make_dir
+
+    try:
+        make_dir(path)
+    except OutDirError as e:
+        raise UsageError(f"{option}: {e}") from None
+
+
 def jsonable(v):
     """A metric or parameter as JSON: booleans, integers and strings as they are, floats with the
     non-finite ones (e.g. "never" times) as ``null``."""

@@ -5,7 +5,7 @@ from __future__ import annotations
 import os
 import sys
 
-from .common import UsageError, parse_number
+from .common import UsageError, make_out_dir, parse_number
 from .sweep import build_study, device_text, setup_devices, study_args
 
 
@@ -49,6 +49,7 @@ def run(args) -> int:
         if st.name == "cli":
             st.name = f"frontier_{fs.along}"
         out = args.out or os.path.join("out", st.name)
+        make_out_dir(out)  # before anything runs or is printed
         say = (lambda msg: None) if args.quiet else (lambda msg: print(msg, file=sys.stderr, flush=True))
         if st.sensitivities:
             say(f"note: the study's sensitivities ({', '.join(st.sensitivities)}) are computed by sweep, not by frontier")

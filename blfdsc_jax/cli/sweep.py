@@ -5,7 +5,7 @@ from __future__ import annotations
 import os
 import sys
 
-from .common import UsageError, parse_number, parse_sets, parse_time, step_args, step_options
+from .common import UsageError, make_out_dir, parse_number, parse_sets, parse_time, step_args, step_options
 
 DEFAULT_STUDY = os.path.join("studies", "default.toml")
 
@@ -140,6 +140,7 @@ def run(args) -> int:
         st = build_study(args)
         plan = E.plan_study(st)  # every check (also: some cell is valid) before anything is printed or written
         out = args.out or os.path.join("out", st.name)
+        make_out_dir(out)  # before anything runs or is printed
         if not args.quiet:
             print(f"sweep {st.name}: {st.n_cells} cells ({' x '.join(f'{a.name}[{len(a.values)}]' for a in st.axes) or 'one cell'}), "
                   f"{st.horizon:g} s at {st.dt_text}, {st.dtype}, chunks of {min(st.chunk, st.n_cells)} lanes "
