@@ -14,6 +14,7 @@ import os
 import shutil
 import subprocess
 import sys
+import tempfile
 import time
 
 import numpy as np
@@ -387,6 +388,8 @@ def test_frontier_force_never_deletes_a_png_of_yours_in_plots(tmp_path, capsys, 
                                   "--out", str(out)])
     assert "holds 'plots/notes.png', which blfdsc did not write" in msg, msg
     assert snapshot(out) == before
+
+
 # ----------------------------------------------------------------------------- issue 23: --out that cannot be made
 
 BAD_OUT = [
@@ -415,3 +418,137 @@ def test_an_output_directory_that_cannot_be_made_leaves_nothing(tmp_path, capsys
         assert snapshot(tmp_path) == {"file.txt": b"mine"} and os.listdir(tmp_path) == ["file.txt"]
 
 
+def test_plot_into_a_place_that_cannot_be_written_is_one_line(reference, tmp_path, capsys, monkeypatch):
+    """Also the temporary name: the final name plus .tmp<pid>, as every other atomic write."""
+    res = tmp_path / "r"
+    res.mkdir()
+    shutil.copy(reference / "results.nc", res / "results.nc")
+    msg = one_line_error(capsys, ["plot", str(res), "--x", "theta0", "--metric", "status", "--out", "/proc/x.png"])
+    assert msg == "blfdsc: error: --out: cannot write '/proc/x.png': No such file or directory", msg
+    assert sorted(os.listdir(res)) == ["results.nc"]
+    moves, real = [], os.replace
+    monkeypatch.setattr(os, "replace", lambda a, b: (moves.append((str(a), str(b))), real(a, b))[1])
+    target = tmp_path / "x.png"
+    assert main(["plot", str(res), "--x", "theta0", "--metric", "status", "--out", str(target)]) == 0
+    assert moves == [(f"{target}.tmp{os.getpid()}", str(target))], moves
+
+
+def test_a_read_only_directory_as_a_user_who_cannot_write_it(reference):
+    """The tests run as root, who may write anywhere: a subprocess drops to the user nobody
+    (os.setuid) after a first run as root has imported every module the command needs (the venv's
+    interpreter lives where nobody may not read), then writes into a root-owned 0555 directory."""
+    base = tempfile.mkdtemp(prefix="blfdsc-ro-")
+    try:
+        os.chmod(base, 0o755)
+        ro = os.path.join(base, "ro")
+        os.mkdir(ro)
+        shutil.copy(reference / "results.nc", os.path.join(base, "results.nc"))
+        os.chmod(os.path.join(base, "results.nc"), 0o644)
+        os.chmod(ro, 0o555)
+        plot = ["plot", os.path.join(base, "results.nc"), "--x", "theta0", "--metric", "status", "--out"]
+        sweep, frontier = ["sweep", *AXES, *FAST, "--out"], ["frontier", "--along", "k_zeta=1:2", "--horizon", "0.01",
+                                                              "--quiet", "--out"]
+        warm = [sweep + ["/proc/w"], frontier + ["/proc/w"], plot + ["/proc/w.png"]]
+        cases = [sweep + [ro], sweep + [os.path.join(ro, "sub")], frontier + [os.path.join(ro, "fr")],
+                 plot + [os.path.join(ro, "x.png")]]
+        script = (
+            "import contextlib, io, json, os, sys\n"
+            "from blfdsc_jax.cli import main\n"
+            "def run(argv):\n"
+            "    err = io.StringIO()\n"
+            "    with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):\n"
+            "        code = main(argv)\n"
+            "    return [code, err.getvalue()]\n"
+            "warm, cases = json.loads(sys.argv[1])\n"
+            "for argv in warm:\n"
+            "    assert run(argv)[0] == 2\n"
+            "os.setgroups([]); os.setgid(65534); os.setuid(65534)\n"
+            "assert os.getuid() == 65534\n"
+            "print(json.dumps([run(argv) for argv in cases]))\n")
+        proc = subprocess.run([sys.executable, "-c", script, json.dumps([warm, cases])], env=SUB_ENV, cwd=REPO,
+                              capture_output=True, text=True, timeout=300)
+        assert proc.returncode == 0, proc.stderr[-3000:]
+        got = json.loads(proc.stdout.strip().splitlines()[-1])
+        want = [f"--out: cannot write in directory {ro!r}: Permission denied",
+                f"--out: cannot create directory {os.path.join(ro, 'sub')!r}: Permission denied",
+                f"--out: cannot create directory {os.path.join(ro, 'fr')!r}: Permission denied",
+                f"--out: cannot write in directory {ro!r}: Permission denied"]
+        for (code, err), msg in zip(got, want):
+            assert code == 2 and err.strip().splitlines() == [f"blfdsc: error: {msg}"], (err, msg)
+        assert os.listdir(ro) == []
+    finally:
+        os.chmod(os.path.join(base, "ro"), 0o755)
+        shutil.rmtree(base)
+
+
+# ----------------------------------------------------------------------------- issue 23: what plot reads and writes
+
+def _results_copy(reference, tmp_path):
+    res = tmp_path / "r"
+    shutil.copytree(reference, res)
+    return res
+
+
+@pytest.mark.parametrize("name,what", [("study.json", "a sweep's study record (study.json)"),
+                                       ("manifest.json", "the record of the files blfdsc wrote there (manifest.json)"),
+                                       ("chunks/chunk_00000.npz", "a chunk of a sweep's results"),
+                                       ("notes.txt", "not a NetCDF file")])
+def test_plot_on_a_file_that_is_not_results_says_what_it_is(reference, tmp_path, capsys, name, what):
+    res = _results_copy(reference, tmp_path)
+    (res / "notes.txt").write_text("my notes")
+    before = snapshot(res)
+    msg = one_line_error(capsys, ["plot", str(res / name), "--x", "theta0", "--metric", "status"])
+    assert msg == (f"blfdsc: error: RESULTS: {str(res / name)!r} is {what}; plot draws a sweep's results.nc (or "
+                   "its output directory) or a frontier's frontier.nc (or its output directory)"), msg
+    assert snapshot(res) == before
+
+
+def _fake_frontier(out):
+    """A frontier's directory over theta0 (3 cells), from a made-up scan: no rollout."""
+    from blfdsc_jax.sim.config import STATUS
+    from blfdsc_jax.study import frontier as F
+
+    st = S.Study(name="fr", horizon=0.01)
+    st.axes = [S.parse_axis("theta0", "0,0.3,0.6")]
+    fs = F.FrontierSpec(along="k_zeta", lo=1.0, hi=3.0, study=st, scan=3)
+    plan = F.plan_frontier(fs)
+    state = F.State(plan.n_cells, plan.scan_values)
+    state.scan_holds = np.array([[0, 1, 1], [0, 0, 1], [1, 1, 1]], bool)
+    state.scan_known = np.ones((3, 3), bool)
+    state.scan_status = np.where(state.scan_holds, 0, STATUS.index("filter_escaped")).astype(np.int32)
+    (state.cell, state.crossing, state.lo, state.hi, state.holds_lo, state.status_lo, state.status_hi,
+     state.resolved) = F.brackets_from_scan(state.scan_holds, state.scan_known, state.scan_status, plan.scan_values)
+    state.scanned = True
+    outdir.claim(str(out), F.FRONTIER_LAYOUT, {"config": fs.config_json()})
+    F.frontier_dataset(fs, plan, state).to_netcdf(str(out / "frontier.nc"), engine="scipy", format="NETCDF3_64BIT")
+    return out
+
+
+def test_plot_draws_a_frontier(tmp_path, capsys):
+    out = _fake_frontier(tmp_path / "fr")
+    assert main(["plot", str(out)]) == 0
+    drawn = capsys.readouterr().out.strip()
+    assert drawn == str(out / "plots" / "frontier_k_zeta.png")
+    assert (out / "plots" / "frontier_k_zeta.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert main(["plot", str(out / "frontier.nc"), "--out", str(tmp_path / "f.svg")]) == 0
+    assert b"<svg" in (tmp_path / "f.svg").read_bytes()[:2000]
+    msg = one_line_error(capsys, ["plot", str(out), "--x", "theta0", "--metric", "status"])
+    assert "a frontier's plot shows its own axes" in msg, msg
+
+
+@pytest.mark.parametrize("ext,magic", [("pdf", b"%PDF"), ("svg", b"<?xml"), ("png", b"\x89PNG"), ("PDF", b"%PDF")])
+def test_plot_writes_the_format_its_extension_names(reference, tmp_path, capsys, ext, magic):
+    res = _results_copy(reference, tmp_path)
+    out = tmp_path / f"line.{ext}"
+    assert main(["plot", str(res), "--x", "theta0", "--metric", "rms_position_error", "--out", str(out)]) == 0
+    assert out.read_bytes()[:len(magic)] == magic
+
+
+def test_plot_refuses_an_extension_it_cannot_write(reference, tmp_path, capsys):
+    res = _results_copy(reference, tmp_path)
+    for name in ("line.jpg", "line"):
+        msg = one_line_error(capsys, ["plot", str(res), "--x", "theta0", "--metric", "status",
+                                      "--out", str(tmp_path / name)])
+        assert msg == (f"blfdsc: error: --out: {str(tmp_path / name)!r} must end in .png, .pdf or .svg "
+                       "(the figure's format)"), msg
+    assert sorted(os.listdir(tmp_path)) == ["r"]

@@ -1,6 +1,6 @@
 """What every sweep figure shares: cell geometry of a grid axis, tick labels, axis labels, the
-footer saying what was run, marking cells, and writing the PNG (:mod:`.heatmaps`, :mod:`.largest`,
-:mod:`.frontier_plots`).
+footer saying what was run, marking cells, and writing the figure (:mod:`.heatmaps`, :mod:`.largest`,
+:mod:`.frontier_plots`): PNG, PDF or SVG by the file's extension.
 """
 
 from __future__ import annotations
@@ -19,6 +19,7 @@ import numpy as np  # noqa: E402
 from ..model import params as P  # noqa: E402
 from .outdir import atomic_write  # noqa: E402
 from .variables import attributes  # noqa: E402
+from .views import FORMATS, figure_format  # noqa: E402,F401  (the formats a figure is written in)
 
 AXIS_LABELS = {
     "k_zeta": r"position gain $k_\zeta$", "alpha_zeta": r"$\alpha_\zeta$", "gamma_zeta": r"$\gamma_\zeta$",
@@ -149,12 +150,16 @@ def _same(v, preset_value) -> bool:
 
 
 def save(fig, ax, ds, path: str, title: str, write=None) -> str:
-    """Title the axes (the title, then the run's :func:`footer` on its own lines) and write the PNG
-    with ``write(path, bytes)``: default :func:`~.outdir.atomic_write` (``PATH.tmp<pid>``, then
-    renamed: several processes of one sweep may draw one file); a sweep passes its manifest's writer."""
+    """Title the axes (the title, then the run's :func:`footer` on its own lines) and write the
+    figure in the format of ``path``'s extension (:data:`FORMATS`; ValueError for another), with
+    ``write(path, bytes)``: default :func:`~.outdir.atomic_write` (``PATH.tmp<pid>``, then renamed:
+    several processes of one sweep may draw one file); a sweep passes its manifest's writer."""
     import textwrap
 
-    fmt = "png"
+    fmt = figure_format(path)
+    if fmt is None:
+        plt.close(fig)
+        raise ValueError(f"{path!r}: a figure's name must end in {', '.join(FORMATS)}")
     lines = [w for line in (title + "\n" + footer(ds)).splitlines() for w in textwrap.wrap(line, 110) or [""]]
     ax.set_title("\n".join(lines), fontsize=9)
     buf = io.BytesIO()

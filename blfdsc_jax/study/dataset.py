@@ -94,5 +94,9 @@ def load_results(path: str):
         path = os.path.join(path, "results.nc")
     if not os.path.exists(path):
         raise StudyError(f"no results at {path!r} (run blfdsc sweep first)")
-    with xr.open_dataset(path, engine="scipy") as ds:
-        return ds.load()
+    try:
+        with xr.open_dataset(path, engine="scipy") as ds:
+            return ds.load()
+    except (OSError, TypeError, ValueError) as e:  # not NetCDF-3 (xarray's chained errors end in a netCDF4 hint)
+        raise StudyError(f"{path!r} is not a sweep's results.nc ({type(e).__name__}: xarray's scipy engine cannot "
+                         "read it)") from None

@@ -449,8 +449,12 @@ def load_frontier(path: str):
         path = os.path.join(path, "frontier.nc")
     if not os.path.exists(path):
         raise StudyError(f"no frontier at {path!r} (run blfdsc frontier first)")
-    with xr.open_dataset(path, engine="scipy") as ds:
-        return ds.load()
+    try:
+        with xr.open_dataset(path, engine="scipy") as ds:
+            return ds.load()
+    except (OSError, TypeError, ValueError) as e:  # not NetCDF-3
+        raise StudyError(f"{path!r} is not a frontier.nc ({type(e).__name__}: xarray's scipy engine cannot "
+                         "read it)") from None
 
 
 def frontier(along: str, lo: float, hi: float, *, outcome: str = "ok", tol: float = 1e-3, scan: int = 9,

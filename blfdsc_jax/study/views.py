@@ -35,6 +35,17 @@ RANK_OF_CODE = np.array([V.STATUS_SEVERITY.index(s) for s in STATUS])
 CODE_OF_RANK = np.array([STATUS.index(s) for s in V.STATUS_SEVERITY])
 
 
+FORMATS = {".png": "png", ".pdf": "pdf", ".svg": "svg"}
+"""A figure file's extension (any case) → the format it is written in (:func:`blfdsc_jax.study.canvas.save`)."""
+
+
+def figure_format(path: str) -> str | None:
+    """The format ``path``'s extension names (png, pdf or svg), None for any other."""
+    import os
+
+    return FORMATS.get(os.path.splitext(str(path))[1].lower())
+
+
 class PlotError(ValueError):
     """A heatmap request that cannot be drawn; one line naming the option (or TOML key) and the rule."""
 
