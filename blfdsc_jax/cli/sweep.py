@@ -41,8 +41,9 @@ def study_args(s, what: str) -> None:
     s.add_argument("--devices", default="auto", metavar="N|auto",
                    help="devices to split each chunk over (default auto: every GPU, or one CPU device per core)")
     s.add_argument("--force", action="store_true",
-                   help=f"replace an output directory holding another {what} (removes only the files a {what} "
-                        "writes; a directory holding anything else is refused)")
+                   help=f"replace an output directory holding another {what} (removes only the files the {what} "
+                        "recorded in its manifest.json and nobody changed since; a directory holding anything else, "
+                        "blfdsc plot's figures included, is refused)")
     s.add_argument("--quiet", action="store_true", help="no progress output")
 
 
