@@ -1,5 +1,7 @@
-"""Output safety (issue 14): --force never deletes a user's files, damaged chunks heal, resumes never
-mix code versions, and processes starting one sweep at the same moment all succeed.
+"""Output safety (issues 14 and 23): --force never deletes a user's files (only those a sweep or
+frontier recorded in its manifest, unchanged), damaged chunks heal, resumes never mix code versions,
+processes starting one sweep at the same moment all succeed, an --out that cannot be written is one
+line before anything runs, and plot says what it cannot read and writes the format its --out names.
 
 One uninterrupted 3x2 sweep (3 chunks of 2 cells, 0.02 s) is the reference every healed or raced
 run must reproduce exactly: same code, same devices, so every number and every attribute agrees
@@ -12,6 +14,7 @@ import os
 import shutil
 import subprocess
 import sys
+import tempfile
 import time
 
 import numpy as np
@@ -106,7 +109,7 @@ def test_force_replaces_only_the_sweeps_own_files(reference, tmp_path, capsys):
     shutil.copytree(reference, out)
     (out / "chunks" / "chunk_00002.npz.tmp123").write_bytes(b"half a chunk")  # left by a killed process
     assert main(["sweep", *AXES, "--horizon", "0.03", "--chunk", "2", "--quiet", "--force", "--out", str(out)]) == 0
-    assert sorted(os.listdir(out)) == ["chunks", "heatmaps", "results.nc", "study.json"]
+    assert sorted(os.listdir(out)) == ["chunks", "heatmaps", "manifest.json", "results.nc", "study.json"]
     assert sorted(os.listdir(out / "chunks")) == [f"chunk_0000{i}.npz" for i in range(3)]
     assert json.loads((out / "study.json").read_text())["config"]["horizon"] == 0.03
     assert load(out).attrs["horizon"] == 0.03
@@ -237,6 +240,10 @@ def test_processes_starting_one_sweep_at_the_same_moment_all_succeed(reference, 
         assert "wrote" in so
     assert not [f for f in os.listdir(out) if ".tmp" in f]
     xr.testing.assert_identical(load(out), load(reference))
+    # all three wrote chunks, results.nc and (the two CLI runs) the same heatmaps at once: the
+    # manifest kept every record, each with the bytes on disk (else --force would refuse a file)
+    owned, foreign = outdir.survey(str(out), E.SWEEP_LAYOUT, json.loads((out / "study.json").read_text()))
+    assert foreign is None and "heatmaps/status.png" in owned and "results.nc" in owned, foreign
 
 
 def test_a_different_study_racing_for_the_directory_is_refused(tmp_path):
@@ -248,3 +255,300 @@ def test_a_different_study_racing_for_the_directory_is_refused(tmp_path):
     assert outdir.claim(str(d), layout, {"config": {"horizon": 1.0}}) is True
     with pytest.raises(outdir.OutDirError, match="holds a different study"):
         outdir.claim(str(d), layout, {"config": {"horizon": 2.0}})
+
+
+# ----------------------------------------------------------------------------- issue 23: what --force may delete
+
+def _sha256(path):
+    import hashlib
+
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+FORCE_ARGV = ["sweep", *AXES, "--horizon", "0.03", "--chunk", "2", "--quiet", "--force"]  # another study: --force replaces
+
+
+def _no_rollout(monkeypatch):
+    """Make every rollout fail the test: a refusal must come before any simulation."""
+    from blfdsc_jax.sim import rollout as R
+
+    def run_flat(*a, **k):
+        raise AssertionError("a rollout ran")
+
+    monkeypatch.setattr(R, "run_flat", run_flat)
+
+
+def test_the_manifest_records_every_file_a_sweep_wrote_with_its_sha256(reference):
+    rec = json.loads((reference / "manifest.json").read_text())
+    written = {os.path.relpath(os.path.join(r, f), reference) for r, _, fs in os.walk(reference) for f in fs} \
+        - {"study.json", "manifest.json"}
+    assert written == {"results.nc", "chunks/chunk_00000.npz", "chunks/chunk_00001.npz", "chunks/chunk_00002.npz"}
+    assert rec["files"] == {rel: _sha256(reference / rel) for rel in written}
+
+
+def test_force_never_deletes_a_png_of_yours_in_heatmaps(reference, tmp_path, capsys, monkeypatch):
+    out = tmp_path / "sweep"
+    shutil.copytree(reference, out)
+    (out / "heatmaps").mkdir()
+    (out / "heatmaps" / "mine.png").write_text("x")
+    before = snapshot(out)
+    _no_rollout(monkeypatch)
+    msg = one_line_error(capsys, FORCE_ARGV + ["--out", str(out)])
+    assert "holds 'heatmaps/mine.png', which blfdsc did not write" in msg, msg
+    assert snapshot(out) == before
+
+
+def test_force_never_deletes_a_figure_blfdsc_plot_drew(reference, tmp_path, capsys, monkeypatch):
+    """`blfdsc plot` draws into a sweep's heatmaps/ by default; its figures are not recorded as the
+    sweep's, so --force refuses them instead of deleting them."""
+    out = tmp_path / "sweep"
+    shutil.copytree(reference, out)
+    assert main(["plot", str(out), "--x", "theta0", "--metric", "status", "--at", "k_zeta=7"]) == 0
+    drawn = capsys.readouterr().out.strip()
+    assert drawn == str(out / "heatmaps" / "status_vs_theta0_at_k_zeta=7.png")
+    before = snapshot(out)
+    _no_rollout(monkeypatch)
+    msg = one_line_error(capsys, FORCE_ARGV + ["--out", str(out)])
+    assert "holds 'heatmaps/status_vs_theta0_at_k_zeta=7.png', which blfdsc did not write" in msg, msg
+    assert snapshot(out) == before
+
+
+def test_force_refuses_a_file_changed_since_blfdsc_wrote_it(reference, tmp_path, capsys, monkeypatch):
+    out = tmp_path / "sweep"
+    shutil.copytree(reference, out)
+    with open(out / "results.nc", "ab") as fh:
+        fh.write(b"my edit")
+    before = snapshot(out)
+    _no_rollout(monkeypatch)
+    msg = one_line_error(capsys, FORCE_ARGV + ["--out", str(out)])
+    assert "holds 'results.nc', which changed since blfdsc wrote it" in msg, msg
+    assert snapshot(out) == before
+
+
+def test_force_deletes_exactly_the_recorded_files(reference, tmp_path):
+    """A figure the sweep recorded goes with --force (and so does a killed write's temporary of a
+    name the sweep writes); the new study then starts from an empty manifest."""
+    out = tmp_path / "sweep"
+    shutil.copytree(reference, out)
+    (out / "heatmaps").mkdir()
+    mf = outdir.Manifest(str(out), E.SWEEP_LAYOUT)
+    mf.write(str(out / "heatmaps" / "status.png"), b"\x89PNG drawn by the sweep")
+    (out / "heatmaps" / "blf_held.png.tmp4242").write_bytes(b"half a figure")
+    assert outdir.claim(str(out), E.SWEEP_LAYOUT, {"config": {"horizon": 1.0}}, force=True) is True
+    assert sorted(os.listdir(out)) == ["manifest.json", "study.json"]
+    assert json.loads((out / "manifest.json").read_text())["files"] == {}
+
+
+def test_a_directory_from_before_the_manifest_loses_only_the_names_a_sweep_writes(reference, tmp_path, capsys,
+                                                                                  monkeypatch):
+    """No manifest.json (an older blfdsc wrote it): --force deletes only results.nc, order.npy,
+    chunks/chunk_NNNNN.npz and the default heatmaps of the directory's own axes; anything else is refused."""
+    out = tmp_path / "old"
+    shutil.copytree(reference, out)
+    (out / "manifest.json").unlink(missing_ok=True)
+    (out / "heatmaps").mkdir()
+    for name in ("status.png", "blf_held.png", "mine.png"):
+        (out / "heatmaps" / name).write_bytes(b"\x89PNG")
+    before = snapshot(out)
+    _no_rollout(monkeypatch)
+    msg = one_line_error(capsys, FORCE_ARGV + ["--out", str(out)])
+    assert "holds 'heatmaps/mine.png', which blfdsc did not write" in msg, msg
+    assert snapshot(out) == before
+    (out / "heatmaps" / "mine.png").unlink()
+    (out / "heatmaps" / "status_vs_theta0.png").write_bytes(b"\x89PNG")  # a name only `blfdsc plot` gives
+    with pytest.raises(outdir.OutDirError, match="holds 'heatmaps/status_vs_theta0.png'"):
+        outdir.claim(str(out), E.SWEEP_LAYOUT, {"config": {"horizon": 1.0}}, force=True)
+    (out / "heatmaps" / "status_vs_theta0.png").unlink()
+    assert outdir.claim(str(out), E.SWEEP_LAYOUT, {"config": {"horizon": 1.0}}, force=True) is True
+    assert sorted(os.listdir(out)) == ["manifest.json", "study.json"]
+
+
+def test_resuming_a_directory_from_before_the_manifest_adopts_only_the_names_a_sweep_writes(reference, tmp_path):
+    out = tmp_path / "old"
+    shutil.copytree(reference, out)
+    (out / "manifest.json").unlink(missing_ok=True)
+    (out / "notes.txt").write_text("mine")
+    assert outdir.claim(str(out), E.SWEEP_LAYOUT, json.loads((out / "study.json").read_text())) is False  # resume
+    files = json.loads((out / "manifest.json").read_text())["files"]
+    assert sorted(files) == ["chunks/chunk_00000.npz", "chunks/chunk_00001.npz", "chunks/chunk_00002.npz",
+                             "results.nc"]
+    assert files["results.nc"] == _sha256(out / "results.nc")
+
+
+def test_frontier_force_never_deletes_a_png_of_yours_in_plots(tmp_path, capsys, monkeypatch):
+    from blfdsc_jax.study import frontier as F
+
+    out = tmp_path / "fr"
+    outdir.claim(str(out), F.FRONTIER_LAYOUT, {"config": {"along": "theta0"}})  # another frontier's directory
+    (out / "plots").mkdir()
+    (out / "plots" / "notes.png").write_text("x")
+    before = snapshot(out)
+    _no_rollout(monkeypatch)
+    msg = one_line_error(capsys, ["frontier", "--along", "k_zeta=1:2", "--horizon", "0.01", "--quiet", "--force",
+                                  "--out", str(out)])
+    assert "holds 'plots/notes.png', which blfdsc did not write" in msg, msg
+    assert snapshot(out) == before
+
+
+# ----------------------------------------------------------------------------- issue 23: --out that cannot be made
+
+BAD_OUT = [
+    (["sweep", *AXES, *FAST], "/proc/blfdsc_out", "--out: cannot create directory '/proc/blfdsc_out': "
+                                                  "No such file or directory"),
+    (["sweep", *AXES, *FAST], "/dev/null/x", "--out: cannot create directory '/dev/null/x': Not a directory"),
+    (["frontier", "--along", "k_zeta=1:2", "--horizon", "0.01", "--quiet"], "/proc/fr",
+     "--out: cannot create directory '/proc/fr': No such file or directory"),
+]
+
+
+@pytest.mark.parametrize("argv,out,msg", BAD_OUT, ids=["sweep-proc", "sweep-devnull", "frontier-proc"])
+def test_an_output_directory_that_cannot_be_made_is_one_line(argv, out, msg, capsys, monkeypatch):
+    _no_rollout(monkeypatch)
+    assert one_line_error(capsys, [*argv, "--out", out]) == f"blfdsc: error: {msg}"
+
+
+def test_an_output_directory_that_cannot_be_made_leaves_nothing(tmp_path, capsys, monkeypatch):
+    """Under a file; or a name too long, after its parent was created: that parent is removed again."""
+    (tmp_path / "file.txt").write_text("mine")
+    _no_rollout(monkeypatch)
+    for out, why in ((tmp_path / "file.txt" / "out", "Not a directory"),
+                     (tmp_path / "new" / ("x" * 300), "File name too long")):
+        msg = one_line_error(capsys, ["sweep", *AXES, *FAST, "--out", str(out)])
+        assert msg == f"blfdsc: error: --out: cannot create directory {str(out)!r}: {why}", msg
+        assert snapshot(tmp_path) == {"file.txt": b"mine"} and os.listdir(tmp_path) == ["file.txt"]
+
+
+def test_plot_into_a_place_that_cannot_be_written_is_one_line(reference, tmp_path, capsys, monkeypatch):
+    """Also the temporary name: the final name plus .tmp<pid>, as every other atomic write."""
+    res = tmp_path / "r"
+    res.mkdir()
+    shutil.copy(reference / "results.nc", res / "results.nc")
+    msg = one_line_error(capsys, ["plot", str(res), "--x", "theta0", "--metric", "status", "--out", "/proc/x.png"])
+    assert msg == "blfdsc: error: --out: cannot write '/proc/x.png': No such file or directory", msg
+    assert sorted(os.listdir(res)) == ["results.nc"]
+    moves, real = [], os.replace
+    monkeypatch.setattr(os, "replace", lambda a, b: (moves.append((str(a), str(b))), real(a, b))[1])
+    target = tmp_path / "x.png"
+    assert main(["plot", str(res), "--x", "theta0", "--metric", "status", "--out", str(target)]) == 0
+    assert moves == [(f"{target}.tmp{os.getpid()}", str(target))], moves
+
+
+def test_a_read_only_directory_as_a_user_who_cannot_write_it(reference):
+    """The tests run as root, who may write anywhere: a subprocess drops to the user nobody
+    (os.setuid) after a first run as root has imported every module the command needs (the venv's
+    interpreter lives where nobody may not read), then writes into a root-owned 0555 directory."""
+    base = tempfile.mkdtemp(prefix="blfdsc-ro-")
+    try:
+        os.chmod(base, 0o755)
+        ro = os.path.join(base, "ro")
+        os.mkdir(ro)
+        shutil.copy(reference / "results.nc", os.path.join(base, "results.nc"))
+        os.chmod(os.path.join(base, "results.nc"), 0o644)
+        os.chmod(ro, 0o555)
+        plot = ["plot", os.path.join(base, "results.nc"), "--x", "theta0", "--metric", "status", "--out"]
+        sweep, frontier = ["sweep", *AXES, *FAST, "--out"], ["frontier", "--along", "k_zeta=1:2", "--horizon", "0.01",
+                                                              "--quiet", "--out"]
+        warm = [sweep + ["/proc/w"], frontier + ["/proc/w"], plot + ["/proc/w.png"]]
+        cases = [sweep + [ro], sweep + [os.path.join(ro, "sub")], frontier + [os.path.join(ro, "fr")],
+                 plot + [os.path.join(ro, "x.png")]]
+        script = (
+            "import contextlib, io, json, os, sys\n"
+            "from blfdsc_jax.cli import main\n"
+            "def run(argv):\n"
+            "    err = io.StringIO()\n"
+            "    with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):\n"
+            "        code = main(argv)\n"
+            "    return [code, err.getvalue()]\n"
+            "warm, cases = json.loads(sys.argv[1])\n"
+            "for argv in warm:\n"
+            "    assert run(argv)[0] == 2\n"
+            "os.setgroups([]); os.setgid(65534); os.setuid(65534)\n"
+            "assert os.getuid() == 65534\n"
+            "print(json.dumps([run(argv) for argv in cases]))\n")
+        proc = subprocess.run([sys.executable, "-c", script, json.dumps([warm, cases])], env=SUB_ENV, cwd=REPO,
+                              capture_output=True, text=True, timeout=300)
+        assert proc.returncode == 0, proc.stderr[-3000:]
+        got = json.loads(proc.stdout.strip().splitlines()[-1])
+        want = [f"--out: cannot write in directory {ro!r}: Permission denied",
+                f"--out: cannot create directory {os.path.join(ro, 'sub')!r}: Permission denied",
+                f"--out: cannot create directory {os.path.join(ro, 'fr')!r}: Permission denied",
+                f"--out: cannot write in directory {ro!r}: Permission denied"]
+        for (code, err), msg in zip(got, want):
+            assert code == 2 and err.strip().splitlines() == [f"blfdsc: error: {msg}"], (err, msg)
+        assert os.listdir(ro) == []
+    finally:
+        os.chmod(os.path.join(base, "ro"), 0o755)
+        shutil.rmtree(base)
+
+
+# ----------------------------------------------------------------------------- issue 23: what plot reads and writes
+
+def _results_copy(reference, tmp_path):
+    res = tmp_path / "r"
+    shutil.copytree(reference, res)
+    return res
+
+
+@pytest.mark.parametrize("name,what", [("study.json", "a sweep's study record (study.json)"),
+                                       ("manifest.json", "the record of the files blfdsc wrote there (manifest.json)"),
+                                       ("chunks/chunk_00000.npz", "a chunk of a sweep's results"),
+                                       ("notes.txt", "not a NetCDF file")])
+def test_plot_on_a_file_that_is_not_results_says_what_it_is(reference, tmp_path, capsys, name, what):
+    res = _results_copy(reference, tmp_path)
+    (res / "notes.txt").write_text("my notes")
+    before = snapshot(res)
+    msg = one_line_error(capsys, ["plot", str(res / name), "--x", "theta0", "--metric", "status"])
+    assert msg == (f"blfdsc: error: RESULTS: {str(res / name)!r} is {what}; plot draws a sweep's results.nc (or "
+                   "its output directory) or a frontier's frontier.nc (or its output directory)"), msg
+    assert snapshot(res) == before
+
+
+def _fake_frontier(out):
+    """A frontier's directory over theta0 (3 cells), from a made-up scan: no rollout."""
+    from blfdsc_jax.sim.config import STATUS
+    from blfdsc_jax.study import frontier as F
+
+    st = S.Study(name="fr", horizon=0.01)
+    st.axes = [S.parse_axis("theta0", "0,0.3,0.6")]
+    fs = F.FrontierSpec(along="k_zeta", lo=1.0, hi=3.0, study=st, scan=3)
+    plan = F.plan_frontier(fs)
+    state = F.State(plan.n_cells, plan.scan_values)
+    state.scan_holds = np.array([[0, 1, 1], [0, 0, 1], [1, 1, 1]], bool)
+    state.scan_known = np.ones((3, 3), bool)
+    state.scan_status = np.where(state.scan_holds, 0, STATUS.index("filter_escaped")).astype(np.int32)
+    (state.cell, state.crossing, state.lo, state.hi, state.holds_lo, state.status_lo, state.status_hi,
+     state.resolved) = F.brackets_from_scan(state.scan_holds, state.scan_known, state.scan_status, plan.scan_values)
+    state.scanned = True
+    outdir.claim(str(out), F.FRONTIER_LAYOUT, {"config": fs.config_json()})
+    F.frontier_dataset(fs, plan, state).to_netcdf(str(out / "frontier.nc"), engine="scipy", format="NETCDF3_64BIT")
+    return out
+
+
+def test_plot_draws_a_frontier(tmp_path, capsys):
+    out = _fake_frontier(tmp_path / "fr")
+    assert main(["plot", str(out)]) == 0
+    drawn = capsys.readouterr().out.strip()
+    assert drawn == str(out / "plots" / "frontier_k_zeta.png")
+    assert (out / "plots" / "frontier_k_zeta.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert main(["plot", str(out / "frontier.nc"), "--out", str(tmp_path / "f.svg")]) == 0
+    assert b"<svg" in (tmp_path / "f.svg").read_bytes()[:2000]
+    msg = one_line_error(capsys, ["plot", str(out), "--x", "theta0", "--metric", "status"])
+    assert "a frontier's plot shows its own axes" in msg, msg
+
+
+@pytest.mark.parametrize("ext,magic", [("pdf", b"%PDF"), ("svg", b"<?xml"), ("png", b"\x89PNG"), ("PDF", b"%PDF")])
+def test_plot_writes_the_format_its_extension_names(reference, tmp_path, capsys, ext, magic):
+    res = _results_copy(reference, tmp_path)
+    out = tmp_path / f"line.{ext}"
+    assert main(["plot", str(res), "--x", "theta0", "--metric", "rms_position_error", "--out", str(out)]) == 0
+    assert out.read_bytes()[:len(magic)] == magic
+
+
+def test_plot_refuses_an_extension_it_cannot_write(reference, tmp_path, capsys):
+    res = _results_copy(reference, tmp_path)
+    for name in ("line.jpg", "line"):
+        msg = one_line_error(capsys, ["plot", str(res), "--x", "theta0", "--metric", "status",
+                                      "--out", str(tmp_path / name)])
+        assert msg == (f"blfdsc: error: --out: {str(tmp_path / name)!r} must end in .png, .pdf or .svg "
+                       "(the figure's format)"), msg
+    assert sorted(os.listdir(tmp_path)) == ["r"]

@@ -5,7 +5,7 @@ from __future__ import annotations
 import os
 import sys
 
-from .common import UsageError, parse_number, parse_sets, parse_time, step_args, step_options
+from .common import UsageError, make_out_dir, parse_number, parse_sets, parse_time, step_args, step_options
 
 DEFAULT_STUDY = os.path.join("studies", "default.toml")
 
@@ -41,8 +41,9 @@ def study_args(s, what: str) -> None:
     s.add_argument("--devices", default="auto", metavar="N|auto",
                    help="devices to split each chunk over (default auto: every GPU, or one CPU device per core)")
     s.add_argument("--force", action="store_true",
-                   help=f"replace an output directory holding another {what} (removes only the files a {what} "
-                        "writes; a directory holding anything else is refused)")
+                   help=f"replace an output directory holding another {what} (removes only the files the {what} "
+                        "recorded in its manifest.json and nobody changed since; a directory holding anything else, "
+                        "blfdsc plot's figures included, is refused)")
     s.add_argument("--quiet", action="store_true", help="no progress output")
 
 
@@ -140,6 +141,7 @@ def run(args) -> int:
         st = build_study(args)
         plan = E.plan_study(st)  # every check (also: some cell is valid) before anything is printed or written
         out = args.out or os.path.join("out", st.name)
+        make_out_dir(out)  # before anything runs or is printed
         if not args.quiet:
             print(f"sweep {st.name}: {st.n_cells} cells ({' x '.join(f'{a.name}[{len(a.values)}]' for a in st.axes) or 'one cell'}), "
                   f"{st.horizon:g} s at {st.dt_text}, {st.dtype}, chunks of {min(st.chunk, st.n_cells)} lanes "

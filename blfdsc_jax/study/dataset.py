@@ -21,9 +21,10 @@ from .variables import METRIC_INFO  # noqa: F401  (re-exported: the catalogue's 
 
 
 def assemble(st: Study, out_dir: str, parts, cfg, flat, devices=None, order=None, write: bool = True,
-             identity=None):
+             identity=None, record=None):
     """The labeled Dataset of a study from its chunks' arrays (``parts``, in chunk order); with
-    ``write`` it is also written to ``out_dir/results.nc`` atomically.
+    ``write`` it is also written to ``out_dir/results.nc`` atomically (recorded in ``record``, the
+    directory's :class:`~.outdir.Manifest`, if given).
 
     Every variable and coordinate carries ``long_name`` (and ``units`` where it is a number, CF
     flags where it is a code: :mod:`.variables`); the attributes record the study, the simulation
@@ -80,7 +81,8 @@ def assemble(st: Study, out_dir: str, parts, cfg, flat, devices=None, order=None
     if cfg.stiff:
         ds.attrs.update(rtol=float(cfg.rtol), atol=float(cfg.atol), sample_dt=float(cfg.sample_dt))
     if write:
-        atomic_write(os.path.join(out_dir, "results.nc"), bytes(ds.to_netcdf(engine="scipy", format="NETCDF3_64BIT")))
+        atomic_write(os.path.join(out_dir, "results.nc"), bytes(ds.to_netcdf(engine="scipy", format="NETCDF3_64BIT")),
+                     record=record)
     return ds
 
 
@@ -92,5 +94,9 @@ def load_results(path: str):
         path = os.path.join(path, "results.nc")
     if not os.path.exists(path):
         raise StudyError(f"no results at {path!r} (run blfdsc sweep first)")
-    with xr.open_dataset(path, engine="scipy") as ds:
-        return ds.load()
+    try:
+        with xr.open_dataset(path, engine="scipy") as ds:
+            return ds.load()
+    except (OSError, TypeError, ValueError) as e:  # not NetCDF-3 (xarray's chained errors end in a netCDF4 hint)
+        raise StudyError(f"{path!r} is not a sweep's results.nc ({type(e).__name__}: xarray's scipy engine cannot "
+                         "read it)") from None
