@@ -210,9 +210,13 @@ BAD = [
     (["--set", "k_zeta=fast"], "k_zeta must be a number"),
     (["--set", "k_zeta"], "--set takes NAME=VALUE"),
     (["--reference", "spiral"], "reference must be one of"),
-    (["--preset", "nope"], "preset must be one of"),
+    (["--preset", "nope"], "preset must be one of paper, level, got 'nope'"),  # the names, not a Python list
     (["--set", "k_zeta=1,2,3"], "--set k_zeta: takes one number"),
     (["--set", "K_eta=15,20"], "--set K_eta: takes one number or three comma-separated numbers"),
+    (["--set", "K_eta=[1,2]"], "--set K_eta: takes one number or three comma-separated numbers (the phi, theta, psi "
+                               "axes, e.g. --set K_eta=15,20,25), got '[1,2]'"),
+    (["--set", "K_eta=[1,2,3]"], "--set K_eta: takes one number or three comma-separated numbers (the phi, theta, "
+                                 "psi axes, e.g. --set K_eta=15,20,25), got '[1,2,3]'"),
     (["--record-every", "0"], "record_every must be > 0"),
     (["--record-every", "-0.1"], "record_every must be > 0"),
     (["--record-every", "20"], "record_every must be > 0 and <= horizon"),

@@ -35,9 +35,17 @@ def parse_value(name: str, text: str) -> Any:
     if len(parts) > 1:
         if name not in P.VECTOR_NAMES:
             raise UsageError(f"--set {name}: takes one number, got {text!r}")
+        rule = (f"--set {name}: takes one number or three comma-separated numbers (the phi, theta, psi axes, e.g. "
+                f"--set {name}=15,20,25), got {text!r}")
         if len(parts) != 3:
-            raise UsageError(f"--set {name}: takes one number or three comma-separated numbers, got {text!r}")
-        return P.per_axis(*(parse_number(name, s) for s in parts))
+            raise UsageError(rule)
+        try:
+            values = [float(s) for s in parts]
+        except ValueError:  # '[1,2,3]': the whole value in the message, not its first piece
+            raise UsageError(rule) from None
+        if not all(math.isfinite(v) for v in values):
+            raise UsageError(f"--set {name}: each of the three axes must be a finite number, got {text!r}")
+        return P.per_axis(*values)
     return parse_number(name, text)
 
 

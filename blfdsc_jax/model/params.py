@@ -300,7 +300,7 @@ def resolve(values: Mapping[str, Any] | None = None, *, preset: str | None = Non
     base = dict(DEFAULTS)
     if preset is not None:
         if preset not in PRESETS:
-            raise ParameterError(f"preset must be one of {sorted(PRESETS)}, got {preset!r}")
+            raise ParameterError(f"preset must be one of {', '.join(PRESETS)}, got {preset!r}")
         base = dict(PRESETS[preset])
     resolved = is_resolved(values)
     values = dict(values or {})
@@ -386,14 +386,18 @@ def make_params(preset: str | None = "paper", dtype=np.float64, **overrides) -> 
     return to_params(values, dtype)
 
 
+FINITE_RULE = "must be a finite number"
+"""What every canonical value must be first (NaN and ±inf are not values; the CLI's own wording)."""
+
 RULES = {
     **{n: "must be > 0" for n in POSITIVE},
     "theta0": "must satisfy |theta0| < pi/2 (Euler singularity)",
-    **{n: "must be finite" for n in INITIAL_NAMES if n != "theta0"},
-    **{n: "must be finite" for n in DISTURBANCE_NAMES},
+    **{n: FINITE_RULE for n in INITIAL_NAMES if n != "theta0"},
+    **{n: FINITE_RULE for n in DISTURBANCE_NAMES},
 }
-"""Canonical name → the rule its value must satisfy (checked per lane by :func:`invalid_reasons`;
-k_θ also has to exceed |e_θ(0)|, :data:`blfdsc_jax.sim.rollout.BARRIER_RULE`)."""
+"""Canonical name → the rule its value must satisfy (checked per lane by :func:`invalid_reasons`,
+after :data:`FINITE_RULE`, which every name has; k_θ also has to exceed |e_θ(0)|,
+:data:`blfdsc_jax.sim.rollout.BARRIER_RULE`)."""
 
 
 def invalid_reasons(values: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
@@ -403,9 +407,15 @@ def invalid_reasons(values: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
     :func:`blfdsc_jax.sim.rollout.initial_pitch_error`.
     """
     out = {}
+
+    def nonfinite(name):  # a NaN or an inf is "not a finite number", whatever the name's own rule
+        bad = ~np.isfinite(np.asarray(values[name], dtype=float))
+        out[f"{name} {FINITE_RULE}"] = bad.any(axis=-1) if name in VECTOR_NAMES else bad
+        return bad
+
     for name in POSITIVE:
         v = np.asarray(values[name])
-        bad = ~(v > 0)
+        bad = ~(v > 0) & ~nonfinite(name)
         if name in VECTOR_NAMES:
             bad = bad.any(axis=-1)
         if name == "alpha_tau" and np.any(bad):
@@ -413,10 +423,10 @@ def invalid_reasons(values: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
         else:
             out[f"{name} {RULES[name]}"] = bad
     th = np.asarray(values["theta0"])
-    out[f"theta0 {RULES['theta0']}"] = ~(np.abs(th) < math.pi / 2)
+    out[f"theta0 {RULES['theta0']}"] = ~(np.abs(th) < math.pi / 2) & ~nonfinite("theta0")
     for name in INITIAL_NAMES + DISTURBANCE_NAMES:
         if name != "theta0":
-            out[f"{name} {RULES[name]}"] = ~np.isfinite(np.asarray(values[name]))
+            nonfinite(name)
     return out
 
 

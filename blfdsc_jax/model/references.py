@@ -27,6 +27,7 @@ from typing import Callable
 import jax
 import jax.numpy as jnp
 
+from .params import ParameterError
 from .vec3 import shared
 
 
@@ -94,7 +95,8 @@ REFERENCES: dict[str, Reference] = {
 def get_reference(ref: str | Reference | Callable) -> Reference:
     """Look up a built-in by name, pass a :class:`Reference` through, or wrap a function of t.
 
-    A bare callable ``f(t) -> (3,)`` is a position reference with ψ_d = 0.
+    A bare callable ``f(t) -> (3,)`` is a position reference with ψ_d = 0.  Anything else raises
+    :class:`~blfdsc_jax.model.params.ParameterError` (a ``ValueError``), as every bad input does.
     """
     if isinstance(ref, Reference):
         return ref
@@ -102,7 +104,8 @@ def get_reference(ref: str | Reference | Callable) -> Reference:
         try:
             return REFERENCES[ref]
         except KeyError:
-            raise ValueError(f"reference must be one of {', '.join(REFERENCES)}, got {ref!r}") from None
+            raise ParameterError(f"reference must be one of {', '.join(REFERENCES)}, got {ref!r}") from None
     if callable(ref):
         return Reference(getattr(ref, "__name__", "custom"), ref, _zero_yaw, "user function")
-    raise TypeError(f"reference must be a name, a Reference or a function of t, got {ref!r}")
+    raise ParameterError(f"reference must be a name ({', '.join(REFERENCES)}), a Reference or a function of t, "
+                         f"got {ref!r}")

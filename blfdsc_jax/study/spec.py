@@ -231,14 +231,16 @@ def parse_set_value(name: str, v: Any) -> Any:
         raise StudyError(f"unknown parameter {name!r} in [set]; known: {', '.join(P.CANONICAL_NAMES)}")
     if name == "alpha_tau" and isinstance(v, str) and v.strip().lower() == P.EQ19:
         return P.EQ19
+    rule = f"set {name}: takes one number" + (
+        f" or three (the phi, theta, psi axes, e.g. {name} = [15, 20, 25])" if name in P.VECTOR_NAMES else "") + f", got {v!r}"
     if isinstance(v, (list, tuple)):
         if name not in P.VECTOR_NAMES or len(v) != 3:
-            raise StudyError(f"set {name}: takes one number" + (" or three" if name in P.VECTOR_NAMES else ""))
+            raise StudyError(rule)
         return P.per_axis(*(_num(f"set {name}", x) for x in v))
     if isinstance(v, str) and name in P.VECTOR_NAMES and "," in v:
         parts = v.split(",")
         if len(parts) != 3:
-            raise StudyError(f"set {name}: takes one number or three comma-separated numbers, got {v!r}")
+            raise StudyError(rule)
         return P.per_axis(*(_num(f"set {name}", x) for x in parts))
     return _num(f"set {name}", v)
 
