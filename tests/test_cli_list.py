@@ -64,6 +64,31 @@ def test_list_params_text_and_json(capsys):
         assert r["per_axis"] == (name in ("K_eta", "A_eta"))
 
 
+def test_list_params_shows_what_a_plant_value_defaults_to(capsys):
+    """plant_* default to the controller's own value (None in the tables): the list says which."""
+    code, out, err = run_cli(capsys, "list", "params")
+    rows = {line.split()[0]: line for line in out.splitlines()[1:]}
+    assert "None" not in out
+    for plant, nominal in P.NOMINAL_OF.items():
+        assert f"= {nominal} " in rows[plant], rows[plant]
+    table = json.loads(run_cli(capsys, "list", "params", "--json")[1])
+    assert table["plant_Ixx"]["same_as"] == "Ixx" and table["k_zeta"]["same_as"] is None
+
+
+def test_nothing_cites_a_file_the_repository_does_not_have(capsys):
+    """MODEL.md is not in the repository: the references' texts (and the package) cite the paper's
+    equations and README's sections instead."""
+    import os
+
+    import blfdsc_jax
+
+    assert "MODEL.md" not in run_cli(capsys, "list", "references")[1]
+    pkg = os.path.dirname(blfdsc_jax.__file__)
+    cited = [os.path.relpath(os.path.join(d, f), pkg) for d, _, files in os.walk(pkg) for f in files
+             if f.endswith(".py") and "MODEL.md" in open(os.path.join(d, f), encoding="utf-8").read()]
+    assert [c for c in cited if c != os.path.join("sim", "metrics.py")] == []  # metrics.py: the numerics' owner's
+
+
 def test_list_metrics_covers_every_metric_a_rollout_returns(capsys):
     res = bj.rollout(horizon=0.05, dt=2.5e-5)
     code, out, err = run_cli(capsys, "list", "metrics", "--json")

@@ -26,7 +26,8 @@ def add_parser(sub):
 
 
 def params_table() -> dict[str, dict]:
-    """Canonical name → paper symbol, meaning, unit, default, each preset's value, rule."""
+    """Canonical name → paper symbol, meaning, unit, default, each preset's value, rule, and
+    ``same_as``: the name whose value a ``None`` default takes (``plant_mass`` → ``mass``)."""
     from ..sim.rollout import BARRIER_RULE
 
     out = {}
@@ -35,7 +36,7 @@ def params_table() -> dict[str, dict]:
         rule = f"{name} {P.RULES[name]}" + (f"; {BARRIER_RULE}" if name == "k_theta" else "")
         out[name] = {"symbol": symbol, "meaning": meaning, "unit": unit, "default": P.DEFAULTS[name],
                      "presets": {k: v[name] for k, v in P.PRESETS.items()}, "rule": rule,
-                     "per_axis": name in P.VECTOR_NAMES}
+                     "per_axis": name in P.VECTOR_NAMES, "same_as": P.NOMINAL_OF.get(name)}
     return out
 
 
@@ -64,7 +65,9 @@ def references_table() -> dict[str, dict]:
 TABLES = {"params": params_table, "metrics": metrics_table, "references": references_table}
 
 
-def _number(v) -> str:
+def _number(v, same_as=None) -> str:
+    if v is None and same_as:  # plant_*: the controller's own value
+        return f"= {same_as}"
     return f"{v:g}" if isinstance(v, (int, float)) else str(v)
 
 
@@ -74,8 +77,8 @@ def _params_text(table) -> list[str]:
     lines = [f"{'name':<11} {'symbol':<6} {'unit':<7} {first:<14} meaning; rule"]
     for name, r in table.items():
         value = r["presets"][first]
-        diff = [f"{k} {_number(r['presets'][k])}" for k in others if r["presets"][k] != value]
-        shown = _number(value) + (f" ({', '.join(diff)})" if diff else "")
+        diff = [f"{k} {_number(r['presets'][k], r['same_as'])}" for k in others if r["presets"][k] != value]
+        shown = _number(value, r["same_as"]) + (f" ({', '.join(diff)})" if diff else "")
         axes = " (one value, or per axis: per_axis(phi, theta, psi), --set NAME=a,b,c)" if r["per_axis"] else ""
         lines.append(f"{name:<11} {r['symbol']:<6} {r['unit']:<7} {shown:<14} {r['meaning']}{axes}; {r['rule']}")
     return lines

@@ -289,7 +289,8 @@ def _pitch_error_fn(reference: str, ndim: int):
 
 
 def validate_single(values: Mapping[str, np.ndarray], reference="involute") -> None:
-    """Raise :class:`ParameterError` for the first rule a single run breaks (MODEL.md, issue rules)."""
+    """Raise :class:`ParameterError` for the first rule a single run breaks (:data:`P.RULES`, then the
+    barrier constraint |e_θ(0)| < k_θ of (27))."""
     problem = P.first_problem(values)
     if problem:
         got = None
@@ -309,7 +310,8 @@ BARRIER_RULE = "k_theta must exceed |e_theta(0)| (barrier constraint |e_theta(0)
 
 
 def invalid_reasons(flat: Mapping[str, np.ndarray], reference="involute") -> np.ndarray:
-    """Per lane of flat canonical arrays: '' if valid, else the first rule it breaks (MODEL.md)."""
+    """Per lane of flat canonical arrays: '' if valid, else the first rule it breaks (:data:`P.RULES`,
+    then :data:`BARRIER_RULE`)."""
     n = len(next(iter(flat.values())))
     reasons = np.full(n, "", dtype=object)
     for rule, mask in P.invalid_reasons(flat).items():

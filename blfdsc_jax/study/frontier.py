@@ -13,7 +13,7 @@ count, min(chunk, cells × scan), as a sweep's chunks are: one compiled program 
 every bisection iteration, and memory stays bounded however many cells there are.
 
 A bracket with a numerically unresolved end is reported unresolved, never as a boundary (nor is one
-whose bisection meets an unresolved run: it stops there); invalid configurations (MODEL.md's rules)
+whose bisection meets an unresolved run: it stops there); invalid configurations (the rules of ``blfdsc list params``)
 bound the search, and the cells where they did say so.  Every crossing the scan found is kept (a
 ``crossing`` dimension), not only the first.  The state is saved after the scan and after every
 iteration, so an interrupted frontier resumes where it stopped.

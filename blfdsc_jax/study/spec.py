@@ -3,7 +3,7 @@
 A study is a grid over any canonical parameters (axes, in the order given) with the other
 parameters fixed, plus the simulation settings and the heatmaps to draw.  Everything a study can
 get wrong is checked here (:func:`check_study`), before anything is simulated or written.
-Invalid cells (MODEL.md) are not errors: :func:`invalid_reasons` masks them with their reason.
+Invalid cells (the rules of ``blfdsc list params``) are not errors: :func:`invalid_reasons` masks them with their reason.
 The sweep engine that runs a study is :mod:`blfdsc_jax.study.engine`.
 """
 
@@ -461,5 +461,5 @@ def grid_values(st: Study) -> dict[str, np.ndarray]:
 
 
 def invalid_reasons(st: Study, flat: Mapping[str, np.ndarray]) -> np.ndarray:
-    """Per cell: '' if valid, else the first rule it breaks (MODEL.md's invalid configurations)."""
+    """Per cell: '' if valid, else the first rule it breaks (the rules of ``blfdsc list params``)."""
     return R.invalid_reasons(flat, st.reference)
