@@ -221,6 +221,13 @@ BAD = [
     (["--record-every", "-0.1"], "record_every must be > 0"),
     (["--record-every", "20"], "record_every must be > 0 and <= horizon"),
     (["--record-every", "often"], "record_every must be a number"),
+    # a negative number is an option's value, in every notation, so the option's own rule is said
+    (["--scheme", "stiff", "--rtol", "-1e-5"], "rtol must be > 0, got '-1e-5'"),
+    (["--scheme", "stiff", "--atol", "-1E-7"], "atol must be > 0, got '-1E-7'"),
+    (["--dt", "-2.5e-5"], "dt must be > 0, got '-2.5e-5'"),
+    (["--horizon", "-1e1"], "horizon must be > 0, got '-1e1'"),
+    (["--record-every", "-1e-3"], "record_every must be > 0, got '-1e-3'"),
+    (["--dt", "-inf"], "dt must be a finite number, got '-inf'"),
 ]
 
 

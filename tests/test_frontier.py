@@ -104,6 +104,7 @@ BAD = [
     (["--along", "k_zeta=2:1"], "need LO < HI"),
     (["--along", "k_zeta=1:x"], "range must be LO:HI with numbers"),
     (["--along", "k_zeta=1:2", "--tol", "0"], "tol must be in (0, 1)"),
+    (["--along", "k_zeta=1:2", "--tol", "-1e-3"], "tol must be in (0, 1)"),  # a negative value, not an option
     (["--along", "k_zeta=1:2", "--scan", "1"], "scan must be an integer >= 2"),
     (["--along", "k_zeta=1:2", "--outcome", "rms<1"], "unknown metric 'rms'"),
     (["--along", "k_zeta=1:2", "--axis", "k_zeta=1:3:3"], "also an axis"),

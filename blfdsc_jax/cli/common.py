@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import re
 from typing import Any, Sequence
 
 import numpy as np
@@ -20,7 +21,18 @@ class UsageError(Exception):
     """Bad input from the command line; printed as one line, exit 2."""
 
 
+NEGATIVE_NUMBER = re.compile(r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$|^-(inf|infinity|nan)$", re.IGNORECASE)
+"""What argparse must read as an option's value, not as an option: a negative number in any notation
+float() takes (``-1e-5``, ``-.5``, ``-inf``), so ``--rtol -1e-5`` reaches the option's own rule.
+argparse's own pattern (before Python 3.13) knows only ``-1`` and ``-1.5``; no option of this CLI looks
+like a negative number, which is what lets argparse take such words for values."""
+
+
 class _Parser(argparse.ArgumentParser):
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self._negative_number_matcher = NEGATIVE_NUMBER  # argparse's hook for "looks like a negative number"
+
     def error(self, message):  # one line, no usage dump
         raise UsageError(message)
 
