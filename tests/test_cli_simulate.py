@@ -228,6 +228,8 @@ BAD = [
     (["--horizon", "-1e1"], "horizon must be > 0, got '-1e1'"),
     (["--record-every", "-1e-3"], "record_every must be > 0, got '-1e-3'"),
     (["--dt", "-inf"], "dt must be a finite number, got '-inf'"),
+    (["--horizon", "60000"], "dt: 2400000000 RK4 steps of 2.5e-05 s over the 60000 s horizon"),
+    (["--horizon", "1e9", "--dt", "1e-12"], "dt: 1000000000000000000000 RK4 steps"),
 ]
 
 

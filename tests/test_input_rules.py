@@ -45,3 +45,28 @@ def test_a_study_set_of_the_wrong_length_shows_the_whole_rule():
         parse_set_value("K_eta", [1.0, 2.0])
     assert str(e.value) == ("set K_eta: takes one number or three (the phi, theta, psi axes, e.g. "
                             "K_eta = [15, 20, 25]), got [1.0, 2.0]")
+
+
+# ----------------------------------------------------------------------------- counts (int32)
+
+def test_a_step_count_beyond_int32_is_refused_naming_it():
+    """The run counts its steps (and the stiff scheme its metric samples) in int32: 60000 s of
+    2.5e-5 s steps (2.4e9) or 1e9 s of 1e-12 s (1e21) are refused up front, the count named and
+    what would fit suggested, instead of an OverflowError from inside the run."""
+    from blfdsc_jax.sim.config import make_config
+
+    with pytest.raises(bj.ParameterError) as e:
+        make_config(horizon=60000)
+    msg = str(e.value)
+    assert "2400000000 RK4 steps" in msg and "--dt auto" in msg and "--scheme stiff" in msg and "\n" not in msg
+    with pytest.raises(bj.ParameterError, match="1000000000000000000000 RK4 steps"):
+        make_config(horizon=1e9, dt=1e-12)
+    with pytest.raises(bj.ParameterError, match=r"^dt: 10000000000 steps of the stiff scheme .*--dt auto"):
+        make_config(horizon=1e4, dt=1e-6, scheme="stiff")
+    with pytest.raises(bj.ParameterError, match=r"^dt_max: at least 4000000000 RK4 steps .*--scheme stiff"):
+        make_config(horizon=1e6, dt="auto")
+    with pytest.raises(bj.ParameterError, match=r"^sample_dt: 10000000000 metric samples .*--sample-dt"):
+        make_config(horizon=1e7, scheme="stiff")
+    make_config(horizon=5e4)  # 2e9 steps still fit
+    with pytest.raises(bj.ParameterError, match="2400000000 RK4 steps"):  # the API says it before running
+        bj.rollout(horizon=60000)

@@ -56,6 +56,12 @@ AUTO_MIN_FRACTION = 1e-3
 reported ``numerically_unresolved`` (``stalled``), instead of running for ever."""
 
 
+INT32_MAX = 2 ** 31 - 1
+"""A run counts its steps, blocks and (stiff scheme) metric samples in int32 (:class:`Timing`)."""
+SAMPLE_MARGIN = 64
+"""Sample indices a stiff run may compute past its last one (a pass of the sampler's slots)."""
+
+
 RECORD_SAMPLES = 1001
 """Trajectory samples kept by ``record=True`` unless ``record_every`` is given: the horizon in 1000
 intervals (a fixed count keeps one compiled program for every horizon)."""
@@ -162,6 +168,28 @@ class SimConfig:
             v = self.record_every
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and 0 < v <= self.horizon):
                 raise P.ParameterError(f"record_every must be > 0 and <= horizon ({self.horizon}), got {v!r}")
+        self._check_counts()
+
+    def _check_counts(self):
+        """The counts a run keeps in int32 must fit, with the block and sampler arithmetic past them:
+        one line naming the count and what would fit, not an OverflowError from inside the run."""
+        what = f"over the {self.horizon:g} s horizon, more than a run's int32 counter holds"
+        if not self.auto:
+            limit = INT32_MAX - 2 * self.block  # block b's steps b·B ... b·B + B (fixed.py), b up to n/B + 1
+            if self.n_steps > limit:
+                steps = "steps of the stiff scheme" if self.stiff else "RK4 steps"
+                hint = ("use dt auto (its adaptive steps: --dt auto) or a larger dt" if self.stiff else
+                        "use dt auto or the stiff scheme (--dt auto, --scheme stiff), or a larger dt")
+                raise P.ParameterError(f"dt: {self.n_steps} {steps} of {self.step:.3g} s {what} ({limit}): {hint}")
+        elif not self.stiff:
+            fewest = int(math.ceil(self.horizon / self.dt_max - 1e-9))  # dt auto never steps above dt_max
+            if fewest > INT32_MAX:
+                raise P.ParameterError(f"dt_max: at least {fewest} RK4 steps of {self.dt_max:g} s {what} ({INT32_MAX}): "
+                                       "use the stiff scheme (--scheme stiff) or a larger dt_max")
+        if self.stiff and self.n_samples > INT32_MAX - SAMPLE_MARGIN:
+            raise P.ParameterError(f"sample_dt: {self.n_samples} metric samples of the stiff scheme, one every "
+                                   f"{self.sample_dt:g} s, {what} ({INT32_MAX - SAMPLE_MARGIN}): "
+                                   "use a larger sample_dt (--sample-dt)")
 
     @property
     def auto(self) -> bool:
