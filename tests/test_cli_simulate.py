@@ -230,6 +230,11 @@ BAD = [
     (["--dt", "-inf"], "dt must be a finite number, got '-inf'"),
     (["--horizon", "60000"], "dt: 2400000000 RK4 steps of 2.5e-05 s over the 60000 s horizon"),
     (["--horizon", "1e9", "--dt", "1e-12"], "dt: 1000000000000000000000 RK4 steps"),
+    (["--record-every", "1e-7", "--horizon", "0.5"], "record_every must be >= the step (2.5e-05 s): RK4 records at "
+                                                     "its step points, got 1e-07"),
+    (["--scheme", "stiff", "--record-every", "1e-4", "--horizon", "0.5"], "record_every must be >= sample_dt (0.001 s)"),
+    (["--record-every", "2.5e-5", "--horizon", "100"], "record_every: 4000001 samples (one every 2.5e-05 s over 100 s) "
+                                                       "x 1 run need a 0.688 GiB trajectory buffer"),
 ]
 
 

@@ -70,3 +70,53 @@ def test_a_step_count_beyond_int32_is_refused_naming_it():
     make_config(horizon=5e4)  # 2e9 steps still fit
     with pytest.raises(bj.ParameterError, match="2400000000 RK4 steps"):  # the API says it before running
         bj.rollout(horizon=60000)
+
+
+# ----------------------------------------------------------------------------- recording
+
+def test_record_every_below_what_the_scheme_records_at_is_refused():
+    """RK4 records at its step points (one sample per step at most) and the stiff scheme on its
+    metric sample grid: a record_every below the step (or sample_dt) would only allocate slots
+    that are never filled (1e-7 s over 0.5 s: 5e6 of them, 6 GB in the issue)."""
+    from blfdsc_jax.sim.config import make_config
+
+    with pytest.raises(bj.ParameterError) as e:
+        make_config(horizon=0.5, record=True, record_every=1e-7)
+    assert str(e.value) == ("record_every must be >= the step (2.5e-05 s): RK4 records at its step points, "
+                            "got 1e-07")
+    with pytest.raises(bj.ParameterError, match=r"^record_every must be >= sample_dt \(0.001 s\): the stiff scheme"):
+        make_config(horizon=0.5, scheme="stiff", record=True, record_every=1e-4)
+    with pytest.raises(bj.ParameterError, match=r"^record_every must be >= sample_dt \(0.01 s\)"):
+        make_config(horizon=0.5, scheme="stiff", dt=1e-3, sample_dt=0.01, record=True, record_every=5e-3)
+    make_config(horizon=0.5, record=True, record_every=2.5e-5)  # every step
+    make_config(horizon=0.5, scheme="stiff", record=True, record_every=1e-3)  # every sample
+
+
+def test_the_trajectory_buffer_is_bounded_naming_its_size():
+    """Samples x runs x 22 numbers (t and the 21 of the state) of the dtype, in the compiled buffer
+    (powers of two): at most RECORD_MEMORY_MAX, else one line naming the parameter, the samples, the
+    memory and the record_every that fits."""
+    from blfdsc_jax.model.closed_loop import STATE_NAMES
+    from blfdsc_jax.sim import config as C
+
+    assert C.RECORD_NUMBERS == 1 + 3 * len(STATE_NAMES)
+    with pytest.raises(bj.ParameterError) as e:
+        C.make_config(horizon=100.0, record=True, record_every=2.5e-5)  # 4e6 samples: 2^22 slots, 0.69 GiB
+    assert str(e.value) == ("record_every: 4000001 samples (one every 2.5e-05 s over 100 s) x 1 run need a "
+                            "0.688 GiB trajectory buffer, over its 0.5 GiB limit: use record_every >= 4.77e-05 s")
+    C.make_config(horizon=100.0, record=True, record_every=4.77e-5)  # what it says fits
+    C.make_config(horizon=100.0, record=True, record_every=2.5e-5, dtype="float32")  # half the bytes
+    cfg = C.make_config(horizon=0.05, record=True)
+    assert cfg.record_bytes(10) == 10 * 1024 * 22 * 8
+    with pytest.raises(bj.ParameterError, match=r"^record: 3000 runs x 1001 samples need a 0.504 GiB trajectory "
+                                                r"buffer, over its 0.5 GiB limit: record fewer runs at once$"):
+        cfg.check_record_memory(3000)
+
+
+def test_rollout_checks_the_buffer_of_all_its_lanes_before_running(monkeypatch):
+    def never(*a, **k):
+        raise AssertionError("ran")
+
+    monkeypatch.setattr(R, "run_flat", never)
+    with pytest.raises(bj.ParameterError, match="^record: 3000 runs x 1001 samples"):
+        bj.rollout({"k_zeta": np.full(3000, 10.0)}, horizon=0.05, record=True)

@@ -67,6 +67,12 @@ RECORD_SAMPLES = 1001
 intervals (a fixed count keeps one compiled program for every horizon)."""
 RECORD_BUFFER_MIN = 1024
 """Smallest trajectory buffer (slots) of a compiled program; larger ones are powers of two."""
+RECORD_NUMBERS = 22
+"""Numbers a trajectory slot holds: its time and the 21 of the state (:mod:`.record`)."""
+RECORD_MEMORY_MAX = 2 ** 29
+"""Largest trajectory buffer of a rollout, all its lanes together (bytes, 0.5 GiB): the host copies
+and :func:`blfdsc_jax.sim.rollout.trajectory_signals` take a few times that again (a 1.4 GiB buffer,
+1e-7 s over 0.5 s, peaked at 6.2 GB)."""
 
 
 def record_buffer(n: int) -> int:
@@ -168,7 +174,39 @@ class SimConfig:
             v = self.record_every
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and 0 < v <= self.horizon):
                 raise P.ParameterError(f"record_every must be > 0 and <= horizon ({self.horizon}), got {v!r}")
+            if self.stiff and v < self.sample_dt * (1 - 1e-9):
+                raise P.ParameterError(f"record_every must be >= sample_dt ({self.sample_dt:g} s): the stiff scheme "
+                                       f"records on its metric sample grid, got {v!r}")
+            if not self.stiff and not self.auto and v < self.step * (1 - 1e-9):
+                raise P.ParameterError(f"record_every must be >= the step ({self.step:.3g} s): RK4 records at its "
+                                       f"step points, got {v!r}")
         self._check_counts()
+        self.check_record_memory(1)
+
+    def record_bytes(self, lanes: int = 1) -> int:
+        """Bytes of the trajectory buffer of ``lanes`` lanes (0 without ``record``)."""
+        return int(lanes) * record_buffer(self.n_record) * RECORD_NUMBERS * jnp.dtype(self.dtype).itemsize
+
+    def check_record_memory(self, lanes: int) -> None:
+        """Refuse a trajectory buffer above :data:`RECORD_MEMORY_MAX` for ``lanes`` lanes, saying how
+        many samples, how much memory and what would fit."""
+        need = self.record_bytes(lanes)
+        if need <= RECORD_MEMORY_MAX:
+            return
+        gib = lambda b: f"{b / 2 ** 30:.3g} GiB"  # noqa: E731
+        runs = f"{lanes} run{'s' if lanes != 1 else ''}"
+        per = int(lanes) * RECORD_NUMBERS * jnp.dtype(self.dtype).itemsize
+        slots = 1 << max(0, (RECORD_MEMORY_MAX // per).bit_length() - 1)  # the largest buffer that fits
+        fix = "record fewer runs at once"
+        if self.record_every is None:
+            raise P.ParameterError(f"record: {runs} x {self.n_record} samples need a {gib(need)} trajectory buffer, "
+                                   f"over its {gib(RECORD_MEMORY_MAX)} limit: {fix}")
+        if slots >= RECORD_BUFFER_MIN:
+            least = _round_up(self.horizon / (slots - 1), 3)
+            fix = f"use record_every >= {least:.3g} s" + (" or record fewer runs at once" if lanes > 1 else "")
+        raise P.ParameterError(f"record_every: {self.n_record} samples (one every {self.record_every:g} s over "
+                               f"{self.horizon:g} s) x {runs} need a {gib(need)} trajectory buffer, over its "
+                               f"{gib(RECORD_MEMORY_MAX)} limit: {fix}")
 
     def _check_counts(self):
         """The counts a run keeps in int32 must fit, with the block and sampler arithmetic past them:
@@ -274,6 +312,14 @@ class SimConfig:
     def _fixed(self, what):
         if self.auto:
             raise AttributeError(f"SimConfig.{what} is per lane with dt = 'auto' (see the n_steps metric)")
+
+
+def _round_up(x: float, digits: int) -> float:
+    """x rounded up to ``digits`` significant digits (a bound the user can type back)."""
+    if x <= 0:
+        return x
+    scale = 10.0 ** (math.floor(math.log10(x)) - digits + 1)
+    return math.ceil(x / scale * (1 - 1e-12)) * scale
 
 
 def validate_time(horizon, dt, dt_max=DEFAULT_DT_MAX):

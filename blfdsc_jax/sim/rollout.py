@@ -194,6 +194,7 @@ def rollout(params: Mapping[str, Any] | P.Params | None = None, *, preset: str |
                       rtol=rtol, atol=atol, sample_dt=sample_dt)
     values, shape = lanes_from(params, preset)
     n = int(np.prod(shape)) if shape else 1
+    cfg.check_record_memory(n)  # every lane's trajectory buffer together, before anything runs
     flat = {k: np.reshape(v, (n,) + ((3,) if k in P.VECTOR_NAMES else ())) for k, v in values.items()}
     t0 = time.perf_counter()
     if sensitivities:
