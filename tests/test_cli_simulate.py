@@ -235,6 +235,11 @@ BAD = [
     (["--scheme", "stiff", "--record-every", "1e-4", "--horizon", "0.5"], "record_every must be >= sample_dt (0.001 s)"),
     (["--record-every", "2.5e-5", "--horizon", "100"], "record_every: 4000001 samples (one every 2.5e-05 s over 100 s) "
                                                        "x 1 run need a 0.688 GiB trajectory buffer"),
+    (["--scheme", "rk4", "--rtol", "1e-3"], "rtol applies only to the stiff scheme, and this run's scheme is rk4"),
+    (["--atol", "1e-6"], "atol applies only to the stiff scheme"),
+    (["--sample-dt", "1e-3"], "sample_dt applies only to the stiff scheme"),
+    (["--dt-max", "1e-4"], "dt_max applies only with dt = auto, and this run's dt is fixed (2.5e-05 s)"),
+    (["--scheme", "stiff", "--dt", "1e-3", "--dt-max", "1e-2"], "dt_max applies only with dt = auto"),
 ]
 
 

@@ -120,3 +120,55 @@ def test_rollout_checks_the_buffer_of_all_its_lanes_before_running(monkeypatch):
     monkeypatch.setattr(R, "run_flat", never)
     with pytest.raises(bj.ParameterError, match="^record: 3000 runs x 1001 samples"):
         bj.rollout({"k_zeta": np.full(3000, 10.0)}, horizon=0.05, record=True)
+
+
+# ----------------------------------------------------------------------------- options that change nothing
+
+def test_options_that_change_nothing_are_refused_by_one_rule():
+    """rtol, atol and sample_dt only with the stiff scheme (its tolerances also certify its fixed
+    steps); dt_max only with dt = auto (it caps the adaptive step)."""
+    from blfdsc_jax.sim.config import make_config
+
+    for name in ("rtol", "atol", "sample_dt"):
+        with pytest.raises(bj.ParameterError) as e:
+            make_config(horizon=1.0, **{name: 1e-3})
+        assert str(e.value) == (f"{name} applies only to the stiff scheme, and this run's scheme is rk4: "
+                                f"leave {name} out or use the stiff scheme")
+    for kw in ({}, {"scheme": "stiff", "dt": 1e-3}):
+        with pytest.raises(bj.ParameterError, match=r"^dt_max applies only with dt = auto, and this run's dt is "
+                                                    r"fixed \(.* s\): leave dt_max out or use dt auto$"):
+            make_config(horizon=1.0, dt_max=1e-4, **kw)
+    make_config(horizon=1.0, scheme="stiff", dt=1e-3, rtol=1e-3, atol=1e-3, sample_dt=1e-2)  # fixed steps' certificate
+    make_config(horizon=1.0, dt="auto", dt_max=1e-4)
+    make_config(horizon=1.0, scheme="stiff", dt_max=1e-2)  # the stiff scheme's default dt is auto
+    with pytest.raises(bj.ParameterError, match="^rtol applies only to the stiff scheme"):
+        bj.rollout(horizon=0.05, rtol=1e-3)
+
+
+def test_a_study_file_with_an_option_that_changes_nothing_is_refused(tmp_path, capsys):
+    """README: dt_max "only with dt = auto": a study file saying otherwise is bad input (exit 2,
+    nothing written); an option the command line makes moot (another scheme family, a fixed --dt)
+    drops the file's, as --scheme already dropped the file's dt."""
+    from blfdsc_jax.cli import main
+    from blfdsc_jax.study.spec import apply_overrides, check_study, study_from_dict
+
+    for raw, msg in (({"dt": 2.5e-5, "dt_max": 2.5e-4}, "dt_max applies only with dt = auto"),
+                     ({"rtol": 1e-6}, "rtol applies only to the stiff scheme")):
+        with pytest.raises(bj.StudyError, match=msg):
+            check_study(study_from_dict({**raw, "axes": {"k_zeta": "1:2:2"}}))
+        path = tmp_path / "s.toml"
+        path.write_text("\n".join(f"{k} = {v!r}" for k, v in raw.items()) + '\n[axes]\nk_zeta = "1:2:2"\n')
+        code = main(["sweep", str(path), "--horizon", "0.01", "--out", str(tmp_path / "o"), "--quiet"])
+        err = capsys.readouterr().err.strip().splitlines()
+        assert code == 2 and len(err) == 1 and msg in err[0] and not (tmp_path / "o").exists()
+    code = main(["sweep", "--axis", "k_zeta=1:2:2", "--dt-max", "1e-4", "--horizon", "0.01", "--out",
+                 str(tmp_path / "o"), "--quiet"])
+    assert code == 2 and "dt_max applies only with dt = auto" in capsys.readouterr().err
+    st = apply_overrides(study_from_dict({"scheme": "stiff", "rtol": 1e-6, "sample_dt": 1e-2}), scheme="rk4")
+    assert (st.rtol, st.sample_dt) == (None, None)
+    check_study(st)
+    st = apply_overrides(study_from_dict({"dt": "auto", "dt_max": 1e-4}), dt=2.5e-5)
+    assert st.dt_max is None
+    check_study(st)
+    st = apply_overrides(study_from_dict({"scheme": "stiff", "rtol": 1e-6}), scheme="rodas4")  # same family: kept
+    assert st.rtol == 1e-6

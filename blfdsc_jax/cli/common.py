@@ -127,13 +127,15 @@ def step_args(p, defaults_from: str = "the scheme's") -> None:
                    help=f"step in s, or auto: rk4's stiffness-controlled step (rk4 default {DEFAULT_DT:g}) or the stiff "
                         "scheme's adaptive steps (its default); fixed steps are rounded down to whole steps per horizon")
     p.add_argument("--dt-max", default=None, metavar="S",
-                   help=f"largest step with --dt auto (default {DEFAULT_DT_MAX:g} s for rk4, {STIFF_DT_MAX:g} s stiff)")
+                   help=f"largest step with --dt auto, only with it (default {DEFAULT_DT_MAX:g} s for rk4, "
+                        f"{STIFF_DT_MAX:g} s stiff)")
     p.add_argument("--rtol", default=None, metavar="R",
-                   help=f"stiff scheme: relative tolerance of its adaptive steps (default {STIFF_RTOL:g})")
+                   help=f"stiff scheme only: relative tolerance of its adaptive steps, which also certifies its "
+                        f"fixed ones (default {STIFF_RTOL:g})")
     p.add_argument("--atol", default=None, metavar="A",
-                   help=f"stiff scheme: absolute tolerance (default {STIFF_ATOL:g})")
+                   help=f"stiff scheme only: absolute tolerance (default {STIFF_ATOL:g})")
     p.add_argument("--sample-dt", default=None, metavar="S",
-                   help=f"stiff scheme: seconds between the metric samples taken from its dense output "
+                   help=f"stiff scheme only: seconds between the metric samples taken from its dense output "
                         f"(default {DEFAULT_SAMPLE_DT:g})")
 
 

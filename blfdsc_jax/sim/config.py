@@ -344,18 +344,43 @@ def _as_float(v):
 
 def make_config(*, horizon=DEFAULT_HORIZON, dt=None, reference="involute", check_every=DEFAULT_CHECK_EVERY,
                 record=False, dtype="float64", unroll=1, dt_max=None, safety=AUTO_SAFETY,
-                record_every=None, scheme="rk4", rtol=STIFF_RTOL, atol=STIFF_ATOL,
-                sample_dt=DEFAULT_SAMPLE_DT) -> SimConfig:
-    """A :class:`SimConfig` from loosely typed arguments (numbers coerced, the reference looked up)."""
+                record_every=None, scheme="rk4", rtol=None, atol=None, sample_dt=None) -> SimConfig:
+    """A :class:`SimConfig` from loosely typed arguments (numbers coerced, the reference looked up).
+
+    ``dt_max``, ``rtol``, ``atol`` and ``sample_dt`` are None unless the caller sets them (then the
+    scheme's defaults: :data:`DEFAULT_DT_MAX`/:data:`STIFF_DT_MAX`, :data:`STIFF_RTOL`,
+    :data:`STIFF_ATOL`, :data:`DEFAULT_SAMPLE_DT`); one that would change nothing is refused
+    (:func:`check_unused`)."""
     if dtype in (np.float64, jnp.float64):
         dtype = "float64"
     elif dtype in (np.float32, jnp.float32):
         dtype = "float32"
     opt = lambda v: None if v is None else _as_float(v)  # noqa: E731
-    return SimConfig(horizon=_as_float(horizon), dt=opt(dt),
-                     reference=get_reference(reference), check_every=int(check_every), record=bool(record),
-                     dtype=str(dtype), unroll=int(unroll), dt_max=opt(dt_max), safety=_as_float(safety),
-                     record_every=opt(record_every), scheme=str(scheme), rtol=_as_float(rtol), atol=_as_float(atol),
-                     sample_dt=_as_float(sample_dt))
+    given = {k for k, v in (("dt_max", dt_max), ("rtol", rtol), ("atol", atol), ("sample_dt", sample_dt))
+             if v is not None}
+    or_default = lambda v, default: default if v is None else _as_float(v)  # noqa: E731
+    cfg = SimConfig(horizon=_as_float(horizon), dt=opt(dt),
+                    reference=get_reference(reference), check_every=int(check_every), record=bool(record),
+                    dtype=str(dtype), unroll=int(unroll), dt_max=opt(dt_max), safety=_as_float(safety),
+                    record_every=opt(record_every), scheme=str(scheme), rtol=or_default(rtol, STIFF_RTOL),
+                    atol=or_default(atol, STIFF_ATOL), sample_dt=or_default(sample_dt, DEFAULT_SAMPLE_DT))
+    check_unused(cfg, given)
+    return cfg
+
+
+STIFF_ONLY = ("rtol", "atol", "sample_dt")
+"""Settings of the stiff scheme alone (its tolerances also certify its fixed steps)."""
+
+
+def check_unused(cfg: SimConfig, given) -> None:
+    """The one rule for settings that would change nothing: ``rtol``, ``atol`` and ``sample_dt`` only
+    with the stiff scheme, ``dt_max`` only with ``dt = "auto"``; ``given`` names the ones set."""
+    for name in STIFF_ONLY:
+        if name in given and not cfg.stiff:
+            raise P.ParameterError(f"{name} applies only to the stiff scheme, and this run's scheme is {cfg.scheme}: "
+                                   f"leave {name} out or use the stiff scheme")
+    if "dt_max" in given and not cfg.auto:
+        raise P.ParameterError(f"dt_max applies only with dt = auto, and this run's dt is fixed ({cfg.step:.3g} s): "
+                               "leave dt_max out or use dt auto")
 
 

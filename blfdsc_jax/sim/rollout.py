@@ -23,8 +23,7 @@ from ..model.closed_loop import State
 from ..model.references import Reference, get_reference
 from . import certificate, fixed, metrics, rk4, stiff
 from .carry import field, initial
-from .config import (DEFAULT_CHECK_EVERY, DEFAULT_HORIZON, DEFAULT_SAMPLE_DT, STATUS, STIFF_ATOL, STIFF_RTOL,
-                     SimConfig, make_config)
+from .config import DEFAULT_CHECK_EVERY, DEFAULT_HORIZON, STATUS, SimConfig, make_config
 from .devices import lane_devices, lane_sharding, split_plan
 from .schemes import compiled
 
@@ -161,8 +160,8 @@ def rollout(params: Mapping[str, Any] | P.Params | None = None, *, preset: str |
             horizon: float = DEFAULT_HORIZON, dt: float | str | None = None, reference="involute",
             dtype="float64", check_every: int = DEFAULT_CHECK_EVERY, record: bool = False,
             unroll: int = 1, devices=None, dt_max: float | None = None, record_every: float | None = None,
-            scheme: str = "rk4", rtol: float = STIFF_RTOL, atol: float = STIFF_ATOL,
-            sample_dt: float = DEFAULT_SAMPLE_DT, progress: Callable | None = None,
+            scheme: str = "rk4", rtol: float | None = None, atol: float | None = None,
+            sample_dt: float | None = None, progress: Callable | None = None,
             sensitivities: tuple = ()) -> Result:
     """Run a batch of closed-loop rollouts and return their per-lane metrics.
 
@@ -177,7 +176,9 @@ def rollout(params: Mapping[str, Any] | P.Params | None = None, *, preset: str |
     given, or ``dt="auto"``: every batch picks its step from the closed loop's stiffness, at most
     ``dt_max``) or ``"stiff"`` (an L-stable Rosenbrock method, :mod:`blfdsc_jax.sim.stiff`:
     per-lane adaptive steps with ``rtol``/``atol`` by default, or a fixed ``dt``; metrics sampled
-    every ``sample_dt`` s from its dense output); the ``n_steps`` and ``min_dt`` metrics say what
+    every ``sample_dt`` s from its dense output; defaults ``rtol`` 1e-5, ``atol`` 1e-7, ``sample_dt``
+    1e-3 s, given with ``scheme="rk4"`` they are refused, as ``dt_max`` is with a fixed ``dt``:
+    :func:`blfdsc_jax.sim.config.check_unused`); the ``n_steps`` and ``min_dt`` metrics say what
     it took.  ``record=True`` keeps the trajectory: ``res.t`` (batch + (n,)) and
     ``res.trajectory`` (a State of batch + (n, 3) arrays), 1001 samples over the horizon or one
     every ``record_every`` s; :func:`trajectory_signals` derives ζ_d, η_d, e_η, η̃ and T_d from it.

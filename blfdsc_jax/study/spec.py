@@ -19,7 +19,6 @@ import numpy as np
 
 from ..model import params as P
 from ..model.references import REFERENCES
-from ..sim.config import DEFAULT_SAMPLE_DT, STIFF_ATOL, STIFF_RTOL
 from ..sim import rollout as R
 from . import variables as V
 from .views import PlotError, study_plots
@@ -66,9 +65,9 @@ class Study:
     scheme: str = "rk4"  # or "stiff" (sim.config.SCHEMES)
     dt: float | str | None = None  # or "auto"; None: the scheme's default (2.5e-5 s for rk4, auto for stiff)
     dt_max: float | None = None  # dt = "auto" only; None: the scheme's default
-    rtol: float = STIFF_RTOL  # stiff scheme
-    atol: float = STIFF_ATOL
-    sample_dt: float = DEFAULT_SAMPLE_DT
+    rtol: float | None = None  # the stiff scheme only; None: its default (sim.config.STIFF_RTOL)
+    atol: float | None = None
+    sample_dt: float | None = None
     dtype: str = "float64"
     chunk: int = DEFAULT_CHUNK
     check_every: int = 200
@@ -342,13 +341,21 @@ def apply_overrides(st: Study, *, axes: Sequence[Axis] = (), sets: Mapping[str, 
     a --set fixes a parameter (removing a study axis of that name).  A --scheme of the other
     family (rk4 against the stiff ones) without --dt drops the file's dt and dt_max, which were
     chosen for the file's scheme: ``blfdsc sweep studies/default.toml --scheme stiff`` is the
-    stiff scheme's adaptive steps, not fixed Rosenbrock steps of RK4's 2.5e-5 s."""
+    stiff scheme's adaptive steps, not fixed Rosenbrock steps of RK4's 2.5e-5 s.  Likewise
+    ``--scheme rk4`` drops the file's rtol, atol and sample_dt, and a fixed ``--dt`` its dt_max
+    (given anyway they would change nothing, which is refused: :func:`blfdsc_jax.sim.config.check_unused`)."""
     sets = dict(sets or {})
     family = lambda name: "rk4" if str(name).strip() == "rk4" else "stiff"  # noqa: E731
     if scheme is not None and family(scheme) != family(st.scheme) and dt is None:
         st.dt = None
         if dt_max is None:
             st.dt_max = None
+    if scheme is not None and family(scheme) == "rk4" != family(st.scheme):  # the file's stiff-only settings
+        for key, v in (("rtol", rtol), ("atol", atol), ("sample_dt", sample_dt)):
+            if v is None:
+                setattr(st, key, None)
+    if dt is not None and dt != "auto" and dt_max is None:  # a fixed --dt: the file's cap of dt auto is moot
+        st.dt_max = None
     cli_axes = {a.name for a in axes}
     for name in sets:
         if name in cli_axes:
