@@ -240,6 +240,7 @@ BAD = [
     (["--sample-dt", "1e-3"], "sample_dt applies only to the stiff scheme"),
     (["--dt-max", "1e-4"], "dt_max applies only with dt = auto, and this run's dt is fixed (2.5e-05 s)"),
     (["--scheme", "stiff", "--dt", "1e-3", "--dt-max", "1e-2"], "dt_max applies only with dt = auto"),
+    (["--scheme", "stiff", "--dtype", "float32", "--rtol", "1e-12"], "rtol must be >= 10 eps of float32 (1.19e-06)"),
 ]
 
 

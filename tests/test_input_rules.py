@@ -172,3 +172,18 @@ def test_a_study_file_with_an_option_that_changes_nothing_is_refused(tmp_path, c
     check_study(st)
     st = apply_overrides(study_from_dict({"scheme": "stiff", "rtol": 1e-6}), scheme="rodas4")  # same family: kept
     assert st.rtol == 1e-6
+
+
+def test_a_relative_tolerance_below_the_dtype_resolution_is_refused():
+    """float32 resolves 1.2e-7 relative: rtol 1e-12 could never be met (every step rejected until the
+    floor); refused up front, below 10 eps of the dtype."""
+    from blfdsc_jax.sim.config import make_config
+
+    with pytest.raises(bj.ParameterError) as e:
+        make_config(horizon=1.0, scheme="stiff", dtype="float32", rtol=1e-12)
+    assert str(e.value) == ("rtol must be >= 10 eps of float32 (1.19e-06): a finer relative tolerance is below "
+                            "what float32 resolves, got 1e-12")
+    with pytest.raises(bj.ParameterError, match=r"^rtol must be >= 10 eps of float64 \(2.22e-15\)"):
+        make_config(horizon=1.0, scheme="stiff", rtol=1e-16)
+    make_config(horizon=1.0, scheme="stiff", dtype="float32", rtol=1e-4)  # the README's float32 example
+    make_config(horizon=1.0, scheme="stiff", rtol=1e-12)

@@ -36,6 +36,10 @@ STIFF_RTOL, STIFF_ATOL = 1e-5, 1e-7
 """Default tolerances of the adaptive stiff scheme (per state component, Hairer's RMS norm): on the
 paper case over 10 s the final position is within 3e-8 m of scipy LSODA at 1e-12 (713 steps), and
 every smooth sup within 1e-6 relative of RK4 at 2.5e-5 s (measured; README, "The stiff scheme")."""
+RTOL_EPS = 10
+"""The stiff scheme's rtol must be at least this many machine epsilons of the dtype (float32:
+1.19e-6, float64: 2.2e-15): an error norm finer than that is round-off, and the steps would be
+rejected until they stall."""
 STIFF_DT_MAX = 0.05
 """Default largest step of the stiff scheme (s): its error estimate does not see the dense output
 between steps, so steps are capped (README, "The stiff scheme")."""
@@ -157,17 +161,21 @@ class SimConfig:
             ok = isinstance(self.horizon, (int, float)) and not isinstance(self.horizon, bool) and self.horizon > 0
             object.__setattr__(self, "dt_max", min(default, self.horizon) if ok else default)
         validate_time(self.horizon, self.dt, self.dt_max)
+        if self.dtype not in ("float64", "float32"):
+            raise P.ParameterError(f"dtype must be float64 or float32, got {self.dtype!r}")
         if self.stiff:
             for name in ("rtol", "atol", "sample_dt"):
                 v = getattr(self, name)
                 if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v > 0):
                     raise P.ParameterError(f"{name} must be > 0, got {v!r}")
+            finest = RTOL_EPS * float(np.finfo(self.dtype).eps)
+            if self.rtol < finest:
+                raise P.ParameterError(f"rtol must be >= {RTOL_EPS} eps of {self.dtype} ({finest:.3g}): a finer relative "
+                                       f"tolerance is below what {self.dtype} resolves, got {self.rtol!r}")
             if self.sample_dt > self.horizon:
                 raise P.ParameterError(f"sample_dt must be <= horizon ({self.horizon}), got {self.sample_dt!r}")
         if isinstance(self.check_every, bool) or int(self.check_every) < 1:
             raise P.ParameterError(f"check_every must be a positive integer, got {self.check_every!r}")
-        if self.dtype not in ("float64", "float32"):
-            raise P.ParameterError(f"dtype must be float64 or float32, got {self.dtype!r}")
         if not (isinstance(self.safety, (int, float)) and 0 < self.safety <= 1):
             raise P.ParameterError(f"safety must be in (0, 1], got {self.safety!r}")
         if self.record_every is not None:
