@@ -173,6 +173,28 @@ def test_first_event_is_the_earliest_and_a_blow_up_at_an_escape_is_the_escape():
     assert first_event(times(0.5, inf, 0.5))[0] == "filter_escaped"  # same step: the metrics call it an escape
 
 
+BLOW_UP = ["--set", "theta0=1.5707963", *FAST]
+"""cos(theta0) ~ 3e-8: RK4 at 2.5e-5 s blows up at once (|theta| ~ 2e33 by t = 5e-5 s); numerically unresolved."""
+
+
+def test_an_unresolved_run_states_no_verdict(capsys):
+    """A blown-up integration is not the controller's doing: the summary says the verdicts are unknown
+    (not "barrier breached" as how the run ended, nor "(46)-(48) hold: yes")."""
+    code, out, err = run_cli(capsys, "simulate", *BLOW_UP)
+    assert code == 0
+    lines = out.splitlines()
+    line = lambda key: next(x for x in lines if x.strip().startswith(key))  # noqa: E731
+    assert line("status").split() == ["status", "numerically_unresolved"]
+    assert line("verdicts").split(None, 1)[1].startswith("unknown: the run is numerically unresolved")
+    ended = line("run ended").split(None, 2)[2]
+    assert ended.startswith("at t = 5e-05 s, where |e_theta| reached k_theta in a numerically unresolved run "
+                            "(not a verdict on the controller)"), ended
+    for key in ("max |e_theta| / k_theta", "max |theta|", "filter (11) escaped", "rho (32)", "(16)", "k_req"):
+        assert "unknown" in line(key) and "yes" not in line(key) and "NO" not in line(key), line(key)
+    assert "hold: unknown" in line("k_req")
+    assert line("numerically resolved").split()[2] == "NO"  # the certificate itself is still said
+
+
 def test_record_every_sets_the_plot_sampling(capsys, tmp_path, figure_spy):
     saved, calls = figure_spy
     code, out, err = run_cli(capsys, "simulate", *FAST, "--record-every", "0.0025", "--json", "--plot", str(tmp_path))

@@ -192,11 +192,29 @@ def result_json(res, changed, args, ref, plots) -> dict:
     return out
 
 
+UNRESOLVED_EVENTS = {"filter_escaped": "|e_f| reached the escape threshold", "barrier_breached": "|e_theta| reached k_theta",
+                     "nonfinite": "the state turned non-finite"}
+"""What an event of a numerically unresolved run is: something the numbers did, not a controller event."""
+
+
+def unresolved(res) -> bool:
+    """Whether the run's steps were not certified: then no controller verdict can be read from it."""
+    from ..sim.config import STATUS
+
+    return STATUS[int(res["status"])] == "numerically_unresolved"
+
+
 def ending_text(res) -> tuple[str, str]:
     """(how the run ended, the qualifier of every metric): at the horizon, or at its first event
-    (or a stall of dt = "auto"), where the library froze every metric and the final state."""
+    (or a stall of dt = "auto"), where the library froze every metric and the final state.  The event
+    of a numerically unresolved run is said as what the numbers did, not as a controller event."""
     t_end = float(res["t_end"])
     event = first_event(res)
+    if event is not None and unresolved(res):
+        name, _, t = event
+        return (f"at t = {t:.4g} s, where {UNRESOLVED_EVENTS[name]} in a numerically unresolved run (not a verdict "
+                f"on the controller); every metric below is up to then (final state at t = {t_end:.4g} s)",
+                f" up to t = {t:.4g} s")
     if event is not None:
         _, what, t = event
     elif bool(res["stalled"]):
@@ -214,10 +232,14 @@ def summary_text(res, ref, preset, changed, plots) -> str:
 
     r = {k: np.asarray(v) for k, v in res.items()}
     f = lambda k, fmt=".4g": format(float(r[k]), fmt)  # noqa: E731
-    yes = lambda k: "yes" if bool(r[k]) else "NO"  # noqa: E731
+    yes = lambda k: "yes" if bool(r[k]) else "NO"  # noqa: E731  (the certificate's own answers)
+    unknown = unresolved(res)
+    verdict = (lambda k: "unknown") if unknown else yes  # a controller verdict: none from unresolved numbers
     cfg = res.config
     ended, upto = ending_text(res)
     over = parameters_text(changed)
+    escaped = ("unknown" if unknown else
+               "yes at t = " + f('t_filter_escaped') + " s" if bool(r['filter_escaped']) else "no")
     lines = [
         f"BLF-DSC closed loop: {run_label(preset, ref, changed)}",
         f"  settings                      reference {ref}, horizon {cfg.horizon:g} s, {cfg.dt_text}, "
@@ -226,6 +248,8 @@ def summary_text(res, ref, preset, changed, plots) -> str:
         f"  parameters                    {over + ' (the others' if over else 'all'} as preset {preset}"
         + (")" if over else ""),
         f"  status                        {STATUS[int(r['status'])]}",
+        *(["  verdicts                      unknown: the run is numerically unresolved (the certificate below), so "
+           "its events, bounds and conditions are the integration's doing, not the controller's"] if unknown else []),
         f"  run ended                     {ended}",
         "numerical certificate",
         f"  numerically resolved          {yes('numerically_resolved')}   "
@@ -239,18 +263,18 @@ def summary_text(res, ref, preset, changed, plots) -> str:
                                                  else "n/a (the run ended before the last quarter of the horizon)"),
         "barrier and singularity" + upto,
         f"  |e_theta(0)| / k_theta        {f('e_theta0')} / {float(res.params['k_theta']):.4g}",
-        f"  max |e_theta| / k_theta       {f('barrier_ratio')}   (blf held{upto}: {yes('blf_held')})",
-        f"  max |theta|                   {f('max_abs_pitch')} rad  (< pi/2{upto}: {yes('pitch_held')})",
-        f"  filter (11) escaped           {'yes at t = ' + f('t_filter_escaped') + ' s' if bool(r['filter_escaped']) else 'no'}",
+        f"  max |e_theta| / k_theta       {f('barrier_ratio')}   (blf held{upto}: {verdict('blf_held')})",
+        f"  max |theta|                   {f('max_abs_pitch')} rad  (< pi/2{upto}: {verdict('pitch_held')})",
+        f"  filter (11) escaped           {escaped}",
         "measured constants (28)-(34)" + upto,
         f"  c = sup|T_d|                  {f('c')} N;  S_x {f('S_x')}, S_y {f('S_y')}, L_z = inf T_zd {f('L_z')} N",
-        f"  rho (32), k_theta* (34)       {f('rho')}, {f('k_theta_star')} rad  (k_theta <= k_theta*: {yes('k_theta_ok')})",
-        f"  (16) sup|zdd_d| < g           {yes('cond16')};  (17) k_zeta < g - eps: {yes('cond17')}",
+        f"  rho (32), k_theta* (34)       {f('rho')}, {f('k_theta_star')} rad  (k_theta <= k_theta*: {verdict('k_theta_ok')})",
+        f"  (16) sup|zdd_d| < g           {verdict('cond16')};  (17) k_zeta < g - eps: {verdict('cond17')}",
         "gain conditions (46)-(48)" + upto,
         f"  delta_bar, delta_hat          {f('delta_bar')}, {f('delta_hat')}",
         f"  alpha_hat, beta = alpha c     {f('alpha_hat')}, {f('beta')}",
         f"  k_req (delta_bar / delta_hat) {f('k_req')} / {f('k_req_hat')}   margin k_zeta/k_req {f('conditions_margin')} "
-        f"(hold: {yes('conditions_hold')}; binding ({int(r['binding'])}))",
+        f"(hold: {verdict('conditions_hold')}; binding ({int(r['binding'])}))",
         f"  eps1 = sup|eta_d''|, eps2 = sup|eta_d'|   {f('eps1')}, {f('eps2')};  sup|eta_tilde| {f('filter_error')} rad",
         f"  (19) residual tau2 - alpha_tau tau1 - 1   {f('eq19_residual')}",
     ]
