@@ -45,6 +45,79 @@ def test_brackets_from_a_scan():
     assert hlo.tolist() == [True, False, True, True]  # cell 3 (all ESC, invalid at both ends): nothing
 
 
+def test_a_bracket_never_ends_on_an_invalid_value():
+    """Issue 23: theta0 = 0:2 with RK4 scans ok up to 1.25, unresolved at 1.5, invalid from 1.75 (|theta0| <
+    pi/2): the unresolved bracket is [1.25, 1.5], ending on the last valid value, not [1.25, 2.0] with an
+    invalid end and an invalid midpoint 1.625.  Invalid values only bound the search, on either side or
+    inside (no bracket across them)."""
+    v = np.linspace(0.0, 2.0, 9)
+    status = np.array([[OK] * 6 + [UNR, INV, INV],
+                       [INV, INV, UNR, OK, OK, OK, OK, OK, OK],
+                       [INV, INV, OK, OK, OK, OK, OK, OK, OK],
+                       [OK, OK, OK, INV, ESC, ESC, ESC, OK, OK],
+                       [INV] * 9])
+    known = (status != UNR) & (status != INV)
+    cell, cross, lo, hi, hlo, slo, shi, res = F.brackets_from_scan((status == OK) & known, known, status, v)
+    got = [(int(c), int(k), float(a), float(b), bool(r)) for c, k, a, b, r in zip(cell, cross, lo, hi, res)]
+    assert got == [(0, 0, 1.25, 1.5, False),  # the unresolved end, not the invalid one
+                   (1, 0, 0.5, 0.75, False),  # from the first valid value
+                   (3, 0, 1.5, 1.75, True)]  # the change inside the valid part after the invalid point; none across it
+    assert slo.tolist() == [OK, UNR, ESC] and shi.tolist() == [UNR, OK, OK]
+    assert INV not in slo.tolist() + shi.tolist()
+
+
+def _fake_frontier(monkeypatch, tmp_path, capsys, statuses, *argv):
+    """Run `blfdsc frontier` with rollouts replaced by a table of statuses along the searched value
+    (no JAX program), returning (summary lines, dataset)."""
+    def fake_run_flat(flat, cfg, devices=None, progress=None):
+        vals = next(np.asarray(flat[k]) for k in ("theta0", "k_zeta") if k in argv[1])
+        return {"status": np.array([statuses(x) for x in vals], np.int32)}, None
+
+    monkeypatch.setattr(F.R, "run_flat", fake_run_flat)
+    out = tmp_path / "fr"
+    code = main(["frontier", *argv, "--quiet", "--out", str(out)])
+    assert code == 0
+    return capsys.readouterr().out.splitlines(), bj.load_frontier(str(out))
+
+
+def test_the_summary_says_where_invalid_values_bound_the_search(monkeypatch, tmp_path, capsys):
+    """The README promises invalid values inside the range "bound the search and are said so": the cell's
+    line says where, also when nothing changes in the valid part (k_zeta = -1:4, or theta0 = 0:2 with the
+    stiff scheme, said "the cell: no change" with bounded_by_invalid True)."""
+    rk4 = lambda th: OK if th <= 1.25 else UNR if th < np.pi / 2 else INV  # noqa: E731  (the issue's scan)
+    lines, ds = _fake_frontier(monkeypatch, tmp_path, capsys, rk4, "--along", "theta0=0:2", "--horizon", "0.1")
+    first = ds.isel(crossing=0)
+    assert (float(first["frontier_lo"]), float(first["frontier_hi"]), float(first["frontier"])) == (1.25, 1.5, 1.375)
+    assert int(first["status_hi"]) == UNR and not bool(first["resolved"]) and bool(ds["bounded_by_invalid"])
+    assert lines[-1] == ("  the cell: unresolved theta0 in [1.25, 1.5]; the scan's theta0 >= 1.75 are invalid "
+                         "configurations (they bound the search)")
+    assert "1 bounded by invalid configurations" in lines[1]
+
+    lines, ds = _fake_frontier(monkeypatch, tmp_path, capsys, lambda k: OK if k > 0 else INV,
+                               "--along", "k_zeta=-1:4", "--horizon", "0.1", "--force")
+    assert int(ds["n_crossings"]) == 0 and bool(ds["bounded_by_invalid"])
+    assert lines[-1] == ("  the cell: no change in k_zeta in [0.25, 4]; the scan's k_zeta <= -0.375 are invalid "
+                         "configurations (they bound the search)")
+
+    lines, ds = _fake_frontier(monkeypatch, tmp_path, capsys, lambda k: INV, "--along", "k_zeta=-2:-1",
+                               "--horizon", "0.1", "--force")
+    assert lines[-1] == "  the cell: no valid k_zeta in the range (every scanned value is an invalid configuration)"
+
+
+def test_a_real_scan_ending_in_invalid_values(tmp_path, capsys):
+    """The issue's RK4 case for real (the 5-lane RK4 program of the unresolved-runs test below): ok up
+    to theta0 = 1, unresolved at 1.5 (RK4 at 2.5e-5 s), invalid at 2."""
+    out = tmp_path / "th"
+    code = main(["frontier", "--along", "theta0=0:2", "--horizon", "0.1", "--scan", "5", "--quiet", "--out", str(out)])
+    assert code == 0
+    ds = bj.load_frontier(str(out))
+    assert ds["scan_status"].values.tolist() == [OK, OK, OK, UNR, INV]
+    first = ds.isel(crossing=0)
+    assert (float(first["frontier_lo"]), float(first["frontier_hi"])) == (1.0, 1.5) and int(first["status_hi"]) == UNR
+    assert capsys.readouterr().out.splitlines()[-1].endswith("the scan's theta0 >= 2 are invalid configurations "
+                                                             "(they bound the search)")
+
+
 @pytest.fixture(scope="module")
 def escape_frontier(tmp_path_factory):
     """The filter-escape boundary in k_zeta over 2 s at theta0 = 0 (paper gains), stiff scheme."""

@@ -66,24 +66,63 @@ def run(args) -> int:
 
 
 def summary(ds, out: str) -> list[str]:
-    """Where it was written, how many cells have a resolved boundary, and the boundaries of a small grid."""
+    """Where it was written, how many cells have a resolved boundary (and how many are bounded by
+    invalid configurations), and the boundaries of a small grid, with where invalid values bound
+    each cell's search."""
     import numpy as np
 
     first = ds.isel(crossing=0)
     res = np.asarray(first["resolved"].values, bool)
     n_cross = np.asarray(ds["n_crossings"].values)
+    bounded = np.asarray(ds["bounded_by_invalid"].values, bool)
     lines = [f"wrote {os.path.join(out, 'frontier.nc')}"
              + (f" and {os.path.join(out, 'plots', 'frontier.png')}" if 1 <= n_cross.ndim <= 2 else ""),
              f"cells: {int(res.sum())} of {res.size} with a resolved boundary, {int((n_cross == 0).sum())} without a "
-             f"change in the range, {int((~res & (n_cross > 0)).sum())} unresolved; {int(ds.attrs['rollouts'])} "
-             f"rollouts, {int(ds.attrs['iterations'])} bisection iterations"]
+             f"change in the range, {int((~res & (n_cross > 0)).sum())} unresolved"
+             + (f", {int(bounded.sum())} bounded by invalid configurations" if bounded.any() else "")
+             + f"; {int(ds.attrs['rollouts'])} rollouts, {int(ds.attrs['iterations'])} bisection iterations"]
     if res.size <= 12:
         along = ds.attrs["along"]
+        dims = list(first["resolved"].dims)
+        scan = np.asarray(ds[f"scan_{along}"].values, float)
+        status = np.asarray(ds["scan_status"].transpose(*dims, f"scan_{along}").values)
         for idx in np.ndindex(res.shape):
-            cell = ", ".join(f"{d} = {float(ds[d].values[i]):g}" for d, i in zip(first["resolved"].dims, idx))
+            cell = ", ".join(f"{d} = {float(ds[d].values[i]):g}" for d, i in zip(dims, idx))
             lo, hi = float(first["frontier_lo"].values[idx]), float(first["frontier_hi"].values[idx])
-            state = ("boundary" if res[idx] else "unresolved") if np.isfinite(lo) else "no change"
-            text = f"{along} in [{lo:.6g}, {hi:.6g}]" if np.isfinite(lo) else ""
-            lines.append(f"  {cell or 'the cell'}: {state} {text}".rstrip()
-                         + (f" (+{int(n_cross[idx]) - 1} more crossings)" if n_cross[idx] > 1 else ""))
+            valid, bound = invalid_bound(along, scan, status[idx])
+            if not valid.any():
+                lines.append(f"  {cell or 'the cell'}: no valid {along} in the range (every scanned value is an "
+                             "invalid configuration)")
+                continue
+            if np.isfinite(lo):
+                text = f"{'boundary' if res[idx] else 'unresolved'} {along} in [{lo:.6g}, {hi:.6g}]"
+            elif bound:
+                text = f"no change in {along} in [{scan[valid].min():.6g}, {scan[valid].max():.6g}]"
+            else:
+                text = "no change"
+            lines.append(f"  {cell or 'the cell'}: {text}"
+                         + (f" (+{int(n_cross[idx]) - 1} more crossings)" if n_cross[idx] > 1 else "")
+                         + (f"; {bound}" if bound else ""))
     return lines
+
+
+def invalid_bound(along: str, scan, status) -> tuple:
+    """(valid scan points, where the invalid ones bound the search: "the scan's k_zeta <= -0.375 are
+    invalid configurations (they bound the search)", or "" when none is invalid)."""
+    import numpy as np
+
+    from ..sim.config import STATUS
+
+    valid = np.asarray(status) != STATUS.index("invalid_config")
+    if valid.all() or not valid.any():
+        return valid, ""
+    first, last = np.nonzero(valid)[0][[0, -1]]
+    parts = []
+    if first > 0:
+        parts.append(f"{along} <= {scan[first - 1]:.6g}")
+    inside = [f"{scan[i]:.6g}" for i in range(first, last + 1) if not valid[i]]
+    if inside:
+        parts.append(f"{along} = {', '.join(inside)}")
+    if last < len(valid) - 1:
+        parts.append(f"{along} >= {scan[last + 1]:.6g}")
+    return valid, f"the scan's {' and '.join(parts)} are invalid configurations (they bound the search)"

@@ -14,7 +14,7 @@ every bisection iteration, and memory stays bounded however many cells there are
 
 A bracket with a numerically unresolved end is reported unresolved, never as a boundary (nor is one
 whose bisection meets an unresolved run: it stops there); invalid configurations (the rules of ``blfdsc list params``)
-bound the search, and the cells where they did say so.  Every crossing the scan found is kept (a
+bound the search (no bracket ends on one or spans one), and the cells where they did say so.  Every crossing the scan found is kept (a
 ``crossing`` dimension), not only the first.  The state is saved after the scan and after every
 iteration, so an interrupted frontier resumes where it stopped.
 
@@ -249,17 +249,18 @@ class State:
 def brackets_from_scan(holds, known, status, values):
     """Per cell, every change of the outcome along the scan.
 
-    Neighbouring known points (valid and resolved) with different outcomes give a resolved
-    bracket.  A run of unknown points (unresolved or invalid) between known points of different
-    outcomes, or at an end of the range, gives one unresolved bracket over the run, unless the run
-    is all invalid configurations at an end of the range (they only bound the search).  Returns the
-    (cell, crossing, lo, hi, holds_lo, status_lo, status_hi, resolved) arrays of all brackets.
+    Invalid configurations only bound the search: the scan splits into its runs of valid points,
+    and no bracket ends on an invalid point or spans one.  Within a run, neighbouring known points
+    (valid and resolved) with different outcomes give a resolved bracket; unresolved points
+    between known points of different outcomes, or at an end of the run, give one unresolved
+    bracket from the known point to the farthest unresolved one (a run without a known point: one
+    over the whole run).  Returns the (cell, crossing, lo, hi, holds_lo, status_lo, status_hi,
+    resolved) arrays of all brackets.
     """
     rows = []
     invalid = status == STATUS.index("invalid_config")
     n = holds.shape[1]
     for c in range(holds.shape[0]):
-        kn = [i for i in range(n) if known[c, i]]
         found = 0
 
         def add(a, b, resolved):
@@ -267,18 +268,33 @@ def brackets_from_scan(holds, known, status, values):
             rows.append((c, found, values[a], values[b], bool(holds[c, a]), status[c, a], status[c, b], resolved))
             found += 1
 
-        if kn and kn[0] > 0 and not invalid[c, :kn[0]].all():  # unknown points before the first known one
-            add(0, kn[0], False)
-        for a, b in zip(kn[:-1], kn[1:]):
-            if holds[c, a] != holds[c, b]:
-                add(a, b, b == a + 1)
-        if kn and kn[-1] < n - 1 and not invalid[c, kn[-1] + 1:].all():  # unknown points after the last
-            add(kn[-1], n - 1, False)
-        if not kn and not invalid[c].all():
-            add(0, n - 1, False)
+        for first, last in valid_runs(invalid[c]):
+            kn = [i for i in range(first, last + 1) if known[c, i]]
+            if not kn:
+                add(first, last, False)
+                continue
+            if kn[0] > first:  # unresolved points before the run's first known one
+                add(first, kn[0], False)
+            for a, b in zip(kn[:-1], kn[1:]):
+                if holds[c, a] != holds[c, b]:
+                    add(a, b, b == a + 1)
+            if kn[-1] < last:  # unresolved points after its last known one
+                add(kn[-1], last, False)
     cols = list(zip(*rows)) if rows else [[]] * 8
     types = (np.int64, np.int64, float, float, bool, np.int32, np.int32, bool)
     return tuple(np.asarray(col, dtype=t) for col, t in zip(cols, types))
+
+
+def valid_runs(invalid) -> list[tuple[int, int]]:
+    """(first, last) index of every run of consecutive valid scan points, in order."""
+    runs, start = [], None
+    for i, bad in enumerate(list(np.asarray(invalid, bool)) + [True]):
+        if not bad and start is None:
+            start = i
+        elif bad and start is not None:
+            runs.append((start, i - 1))
+            start = None
+    return runs
 
 
 @dataclass
