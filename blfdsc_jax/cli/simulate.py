@@ -192,8 +192,8 @@ def result_json(res, changed, args, ref, plots) -> dict:
     return out
 
 
-UNRESOLVED_EVENTS = {"filter_escaped": "|e_f| reached the escape threshold", "barrier_breached": "|e_theta| reached k_theta",
-                     "nonfinite": "the state turned non-finite"}
+UNRESOLVED_EVENTS = {"filter_escaped": "|e_f| reached the escape threshold",
+                     "barrier_breached": "|e_theta| reached k_theta", "nonfinite": "the state turned non-finite"}
 """What an event of a numerically unresolved run is: something the numbers did, not a controller event."""
 
 
@@ -268,7 +268,8 @@ def summary_text(res, ref, preset, changed, plots) -> str:
         f"  filter (11) escaped           {escaped}",
         "measured constants (28)-(34)" + upto,
         f"  c = sup|T_d|                  {f('c')} N;  S_x {f('S_x')}, S_y {f('S_y')}, L_z = inf T_zd {f('L_z')} N",
-        f"  rho (32), k_theta* (34)       {f('rho')}, {f('k_theta_star')} rad  (k_theta <= k_theta*: {verdict('k_theta_ok')})",
+        f"  rho (32), k_theta* (34)       {f('rho')}, {f('k_theta_star')} rad  "
+        f"(k_theta <= k_theta*: {verdict('k_theta_ok')})",
         f"  (16) sup|zdd_d| < g           {verdict('cond16')};  (17) k_zeta < g - eps: {verdict('cond17')}",
         "gain conditions (46)-(48)" + upto,
         f"  delta_bar, delta_hat          {f('delta_bar')}, {f('delta_hat')}",

@@ -170,8 +170,8 @@ class SimConfig:
                     raise P.ParameterError(f"{name} must be > 0, got {v!r}")
             finest = RTOL_EPS * float(np.finfo(self.dtype).eps)
             if self.rtol < finest:
-                raise P.ParameterError(f"rtol must be >= {RTOL_EPS} eps of {self.dtype} ({finest:.3g}): a finer relative "
-                                       f"tolerance is below what {self.dtype} resolves, got {self.rtol!r}")
+                raise P.ParameterError(f"rtol must be >= {RTOL_EPS} eps of {self.dtype} ({finest:.3g}): a finer "
+                                       f"relative tolerance is below what {self.dtype} resolves, got {self.rtol!r}")
             if self.sample_dt > self.horizon:
                 raise P.ParameterError(f"sample_dt must be <= horizon ({self.horizon}), got {self.sample_dt!r}")
         if isinstance(self.check_every, bool) or int(self.check_every) < 1:
@@ -230,8 +230,8 @@ class SimConfig:
         elif not self.stiff:
             fewest = int(math.ceil(self.horizon / self.dt_max - 1e-9))  # dt auto never steps above dt_max
             if fewest > INT32_MAX:
-                raise P.ParameterError(f"dt_max: at least {fewest} RK4 steps of {self.dt_max:g} s {what} ({INT32_MAX}): "
-                                       "use the stiff scheme (--scheme stiff) or a larger dt_max")
+                raise P.ParameterError(f"dt_max: at least {fewest} RK4 steps of {self.dt_max:g} s {what} "
+                                       f"({INT32_MAX}): use the stiff scheme (--scheme stiff) or a larger dt_max")
         if self.stiff and self.n_samples > INT32_MAX - SAMPLE_MARGIN:
             raise P.ParameterError(f"sample_dt: {self.n_samples} metric samples of the stiff scheme, one every "
                                    f"{self.sample_dt:g} s, {what} ({INT32_MAX - SAMPLE_MARGIN}): "

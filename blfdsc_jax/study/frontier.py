@@ -13,10 +13,11 @@ count, min(chunk, cells × scan), as a sweep's chunks are: one compiled program 
 every bisection iteration, and memory stays bounded however many cells there are.
 
 A bracket with a numerically unresolved end is reported unresolved, never as a boundary (nor is one
-whose bisection meets an unresolved run: it stops there); invalid configurations (the rules of ``blfdsc list params``)
-bound the search (no bracket ends on one or spans one), and the cells where they did say so.  Every crossing the scan found is kept (a
-``crossing`` dimension), not only the first.  The state is saved after the scan and after every
-iteration, so an interrupted frontier resumes where it stopped.
+whose bisection meets an unresolved run: it stops there); invalid configurations (the rules of
+``blfdsc list params``) bound the search (no bracket ends on one or spans one), and the cells where
+they did say so.  Every crossing the scan found is kept (a ``crossing`` dimension), not only the
+first.  The state is saved after the scan and after every iteration, so an interrupted frontier
+resumes where it stopped.
 
 Outcomes (:func:`parse_outcome`): ``ok`` (status ok), a boolean metric (``blf_held``), or a
 comparison (``rms_position_error<0.01``); several joined by ``,`` must all hold.

@@ -3,7 +3,8 @@
 A study is a grid over any canonical parameters (axes, in the order given) with the other
 parameters fixed, plus the simulation settings and the heatmaps to draw.  Everything a study can
 get wrong is checked here (:func:`check_study`), before anything is simulated or written.
-Invalid cells (the rules of ``blfdsc list params``) are not errors: :func:`invalid_reasons` masks them with their reason.
+Invalid cells (the rules of ``blfdsc list params``) are not errors: :func:`invalid_reasons` masks
+them with their reason.
 The sweep engine that runs a study is :mod:`blfdsc_jax.study.engine`.
 """
 
@@ -230,8 +231,8 @@ def parse_set_value(name: str, v: Any) -> Any:
         raise StudyError(f"unknown parameter {name!r} in [set]; known: {', '.join(P.CANONICAL_NAMES)}")
     if name == "alpha_tau" and isinstance(v, str) and v.strip().lower() == P.EQ19:
         return P.EQ19
-    rule = f"set {name}: takes one number" + (
-        f" or three (the phi, theta, psi axes, e.g. {name} = [15, 20, 25])" if name in P.VECTOR_NAMES else "") + f", got {v!r}"
+    axes = f" or three (the phi, theta, psi axes, e.g. {name} = [15, 20, 25])" if name in P.VECTOR_NAMES else ""
+    rule = f"set {name}: takes one number{axes}, got {v!r}"
     if isinstance(v, (list, tuple)):
         if name not in P.VECTOR_NAMES or len(v) != 3:
             raise StudyError(rule)
