@@ -173,6 +173,28 @@ def test_first_event_is_the_earliest_and_a_blow_up_at_an_escape_is_the_escape():
     assert first_event(times(0.5, inf, 0.5))[0] == "filter_escaped"  # same step: the metrics call it an escape
 
 
+BLOW_UP = ["--set", "theta0=1.5707963", *FAST]
+"""cos(theta0) ~ 3e-8: RK4 at 2.5e-5 s blows up at once (|theta| ~ 2e33 by t = 5e-5 s); numerically unresolved."""
+
+
+def test_an_unresolved_run_states_no_verdict(capsys):
+    """A blown-up integration is not the controller's doing: the summary says the verdicts are unknown
+    (not "barrier breached" as how the run ended, nor "(46)-(48) hold: yes")."""
+    code, out, err = run_cli(capsys, "simulate", *BLOW_UP)
+    assert code == 0
+    lines = out.splitlines()
+    line = lambda key: next(x for x in lines if x.strip().startswith(key))  # noqa: E731
+    assert line("status").split() == ["status", "numerically_unresolved"]
+    assert line("verdicts").split(None, 1)[1].startswith("unknown: the run is numerically unresolved")
+    ended = line("run ended").split(None, 2)[2]
+    assert ended.startswith("at t = 5e-05 s, where |e_theta| reached k_theta in a numerically unresolved run "
+                            "(not a verdict on the controller)"), ended
+    for key in ("max |e_theta| / k_theta", "max |theta|", "filter (11) escaped", "rho (32)", "(16)", "k_req"):
+        assert "unknown" in line(key) and "yes" not in line(key) and "NO" not in line(key), line(key)
+    assert "hold: unknown" in line("k_req")
+    assert line("numerically resolved").split()[2] == "NO"  # the certificate itself is still said
+
+
 def test_record_every_sets_the_plot_sampling(capsys, tmp_path, figure_spy):
     saved, calls = figure_spy
     code, out, err = run_cli(capsys, "simulate", *FAST, "--record-every", "0.0025", "--json", "--plot", str(tmp_path))
@@ -210,13 +232,37 @@ BAD = [
     (["--set", "k_zeta=fast"], "k_zeta must be a number"),
     (["--set", "k_zeta"], "--set takes NAME=VALUE"),
     (["--reference", "spiral"], "reference must be one of"),
-    (["--preset", "nope"], "preset must be one of"),
+    (["--preset", "nope"], "preset must be one of paper, level, got 'nope'"),  # the names, not a Python list
     (["--set", "k_zeta=1,2,3"], "--set k_zeta: takes one number"),
     (["--set", "K_eta=15,20"], "--set K_eta: takes one number or three comma-separated numbers"),
+    (["--set", "K_eta=[1,2]"], "--set K_eta: takes one number or three comma-separated numbers (the phi, theta, psi "
+                               "axes, e.g. --set K_eta=15,20,25), got '[1,2]'"),
+    (["--set", "K_eta=[1,2,3]"], "--set K_eta: takes one number or three comma-separated numbers (the phi, theta, "
+                                 "psi axes, e.g. --set K_eta=15,20,25), got '[1,2,3]'"),
     (["--record-every", "0"], "record_every must be > 0"),
     (["--record-every", "-0.1"], "record_every must be > 0"),
     (["--record-every", "20"], "record_every must be > 0 and <= horizon"),
     (["--record-every", "often"], "record_every must be a number"),
+    # a negative number is an option's value, in every notation, so the option's own rule is said
+    (["--scheme", "stiff", "--rtol", "-1e-5"], "rtol must be > 0, got '-1e-5'"),
+    (["--scheme", "stiff", "--atol", "-1E-7"], "atol must be > 0, got '-1E-7'"),
+    (["--dt", "-2.5e-5"], "dt must be > 0, got '-2.5e-5'"),
+    (["--horizon", "-1e1"], "horizon must be > 0, got '-1e1'"),
+    (["--record-every", "-1e-3"], "record_every must be > 0, got '-1e-3'"),
+    (["--dt", "-inf"], "dt must be a finite number, got '-inf'"),
+    (["--horizon", "60000"], "dt: 2400000000 RK4 steps of 2.5e-05 s over the 60000 s horizon"),
+    (["--horizon", "1e9", "--dt", "1e-12"], "dt: 1000000000000000000000 RK4 steps"),
+    (["--record-every", "1e-7", "--horizon", "0.5"], "record_every must be >= the step (2.5e-05 s): RK4 records at "
+                                                     "its step points, got 1e-07"),
+    (["--scheme", "stiff", "--record-every", "1e-4", "--horizon", "0.5"], "record_every must be >= sample_dt (0.001 s)"),
+    (["--record-every", "2.5e-5", "--horizon", "100"], "record_every: 4000001 samples (one every 2.5e-05 s over 100 s) "
+                                                       "x 1 run need a 0.688 GiB trajectory buffer"),
+    (["--scheme", "rk4", "--rtol", "1e-3"], "rtol applies only to the stiff scheme, and this run's scheme is rk4"),
+    (["--atol", "1e-6"], "atol applies only to the stiff scheme"),
+    (["--sample-dt", "1e-3"], "sample_dt applies only to the stiff scheme"),
+    (["--dt-max", "1e-4"], "dt_max applies only with dt = auto, and this run's dt is fixed (2.5e-05 s)"),
+    (["--scheme", "stiff", "--dt", "1e-3", "--dt-max", "1e-2"], "dt_max applies only with dt = auto"),
+    (["--scheme", "stiff", "--dtype", "float32", "--rtol", "1e-12"], "rtol must be >= 10 eps of float32 (1.19e-06)"),
 ]
 
 

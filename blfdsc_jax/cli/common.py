@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import re
 from typing import Any, Sequence
 
 import numpy as np
@@ -20,7 +21,18 @@ class UsageError(Exception):
     """Bad input from the command line; printed as one line, exit 2."""
 
 
+NEGATIVE_NUMBER = re.compile(r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$|^-(inf|infinity|nan)$", re.IGNORECASE)
+"""What argparse must read as an option's value, not as an option: a negative number in any notation
+float() takes (``-1e-5``, ``-.5``, ``-inf``), so ``--rtol -1e-5`` reaches the option's own rule.
+argparse's own pattern (before Python 3.13) knows only ``-1`` and ``-1.5``; no option of this CLI looks
+like a negative number, which is what lets argparse take such words for values."""
+
+
 class _Parser(argparse.ArgumentParser):
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self._negative_number_matcher = NEGATIVE_NUMBER  # argparse's hook for "looks like a negative number"
+
     def error(self, message):  # one line, no usage dump
         raise UsageError(message)
 
@@ -35,9 +47,17 @@ def parse_value(name: str, text: str) -> Any:
     if len(parts) > 1:
         if name not in P.VECTOR_NAMES:
             raise UsageError(f"--set {name}: takes one number, got {text!r}")
+        rule = (f"--set {name}: takes one number or three comma-separated numbers (the phi, theta, psi axes, e.g. "
+                f"--set {name}=15,20,25), got {text!r}")
         if len(parts) != 3:
-            raise UsageError(f"--set {name}: takes one number or three comma-separated numbers, got {text!r}")
-        return P.per_axis(*(parse_number(name, s) for s in parts))
+            raise UsageError(rule)
+        try:
+            values = [float(s) for s in parts]
+        except ValueError:  # '[1,2,3]': the whole value in the message, not its first piece
+            raise UsageError(rule) from None
+        if not all(math.isfinite(v) for v in values):
+            raise UsageError(f"--set {name}: each of the three axes must be a finite number, got {text!r}")
+        return P.per_axis(*values)
     return parse_number(name, text)
 
 
@@ -119,13 +139,15 @@ def step_args(p, defaults_from: str = "the scheme's") -> None:
                    help=f"step in s, or auto: rk4's stiffness-controlled step (rk4 default {DEFAULT_DT:g}) or the stiff "
                         "scheme's adaptive steps (its default); fixed steps are rounded down to whole steps per horizon")
     p.add_argument("--dt-max", default=None, metavar="S",
-                   help=f"largest step with --dt auto (default {DEFAULT_DT_MAX:g} s for rk4, {STIFF_DT_MAX:g} s stiff)")
+                   help=f"largest step with --dt auto, only with it (default {DEFAULT_DT_MAX:g} s for rk4, "
+                        f"{STIFF_DT_MAX:g} s stiff)")
     p.add_argument("--rtol", default=None, metavar="R",
-                   help=f"stiff scheme: relative tolerance of its adaptive steps (default {STIFF_RTOL:g})")
+                   help=f"stiff scheme only: relative tolerance of its adaptive steps, which also certifies its "
+                        f"fixed ones (default {STIFF_RTOL:g})")
     p.add_argument("--atol", default=None, metavar="A",
-                   help=f"stiff scheme: absolute tolerance (default {STIFF_ATOL:g})")
+                   help=f"stiff scheme only: absolute tolerance (default {STIFF_ATOL:g})")
     p.add_argument("--sample-dt", default=None, metavar="S",
-                   help=f"stiff scheme: seconds between the metric samples taken from its dense output "
+                   help=f"stiff scheme only: seconds between the metric samples taken from its dense output "
                         f"(default {DEFAULT_SAMPLE_DT:g})")
 
 

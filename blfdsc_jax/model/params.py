@@ -26,7 +26,7 @@ from typing import Any, Mapping, NamedTuple
 import numpy as np
 
 G = 9.81
-"""Gravity (m/s^2), Section 6 / MODEL.md."""
+"""Gravity (m/s^2), Section 6."""
 
 
 class Vehicle(NamedTuple):
@@ -53,7 +53,7 @@ class Gains(NamedTuple):
 
 
 class Initial(NamedTuple):
-    """Initial pose; velocities, e_f and η̇_c start at zero, η_c(0) = η_d(0) (MODEL.md)."""
+    """Initial pose; velocities, e_f and η̇_c start at zero, η_c(0) = η_d(0) (README, "Reading the paper", 3)."""
 
     x0: Any  # () m
     y0: Any  # () m
@@ -197,7 +197,7 @@ DEFAULTS: dict[str, Any] = {
     "A_eta": 50.0,
     "tau1": 1e-4,
     "tau2": 1e-3,
-    # Not in the paper (Decision, MODEL.md): (19) cannot hold with the printed τ₁, τ₂ for any
+    # Not in the paper (README, "Reading the paper", 4-5): (19) cannot hold with the printed τ₁, τ₂ for any
     # α_τ > 0, so the preset assumes α_τ = 1.  k_θ = 1.3 is the barrier width for which the paper
     # example's barrier holds (|e_θ(0)| ≈ 0.58 < 1.3); (34) would give k_θ* ≈ 0.10.
     "alpha_tau": 1.0,
@@ -300,7 +300,7 @@ def resolve(values: Mapping[str, Any] | None = None, *, preset: str | None = Non
     base = dict(DEFAULTS)
     if preset is not None:
         if preset not in PRESETS:
-            raise ParameterError(f"preset must be one of {sorted(PRESETS)}, got {preset!r}")
+            raise ParameterError(f"preset must be one of {', '.join(PRESETS)}, got {preset!r}")
         base = dict(PRESETS[preset])
     resolved = is_resolved(values)
     values = dict(values or {})
@@ -386,14 +386,18 @@ def make_params(preset: str | None = "paper", dtype=np.float64, **overrides) -> 
     return to_params(values, dtype)
 
 
+FINITE_RULE = "must be a finite number"
+"""What every canonical value must be first (NaN and ±inf are not values; the CLI's own wording)."""
+
 RULES = {
     **{n: "must be > 0" for n in POSITIVE},
     "theta0": "must satisfy |theta0| < pi/2 (Euler singularity)",
-    **{n: "must be finite" for n in INITIAL_NAMES if n != "theta0"},
-    **{n: "must be finite" for n in DISTURBANCE_NAMES},
+    **{n: FINITE_RULE for n in INITIAL_NAMES if n != "theta0"},
+    **{n: FINITE_RULE for n in DISTURBANCE_NAMES},
 }
-"""Canonical name → the rule its value must satisfy (checked per lane by :func:`invalid_reasons`;
-k_θ also has to exceed |e_θ(0)|, :data:`blfdsc_jax.sim.rollout.BARRIER_RULE`)."""
+"""Canonical name → the rule its value must satisfy (checked per lane by :func:`invalid_reasons`,
+after :data:`FINITE_RULE`, which every name has; k_θ also has to exceed |e_θ(0)|,
+:data:`blfdsc_jax.sim.rollout.BARRIER_RULE`)."""
 
 
 def invalid_reasons(values: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
@@ -403,9 +407,15 @@ def invalid_reasons(values: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
     :func:`blfdsc_jax.sim.rollout.initial_pitch_error`.
     """
     out = {}
+
+    def nonfinite(name):  # a NaN or an inf is "not a finite number", whatever the name's own rule
+        bad = ~np.isfinite(np.asarray(values[name], dtype=float))
+        out[f"{name} {FINITE_RULE}"] = bad.any(axis=-1) if name in VECTOR_NAMES else bad
+        return bad
+
     for name in POSITIVE:
         v = np.asarray(values[name])
-        bad = ~(v > 0)
+        bad = ~(v > 0) & ~nonfinite(name)
         if name in VECTOR_NAMES:
             bad = bad.any(axis=-1)
         if name == "alpha_tau" and np.any(bad):
@@ -413,10 +423,10 @@ def invalid_reasons(values: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
         else:
             out[f"{name} {RULES[name]}"] = bad
     th = np.asarray(values["theta0"])
-    out[f"theta0 {RULES['theta0']}"] = ~(np.abs(th) < math.pi / 2)
+    out[f"theta0 {RULES['theta0']}"] = ~(np.abs(th) < math.pi / 2) & ~nonfinite("theta0")
     for name in INITIAL_NAMES + DISTURBANCE_NAMES:
         if name != "theta0":
-            out[f"{name} {RULES[name]}"] = ~np.isfinite(np.asarray(values[name]))
+            nonfinite(name)
     return out
 
 

@@ -8,7 +8,8 @@ Built-ins
 ---------
 ``involute`` (default)
     Circle involute x_d = 5(cos t + t sin t), y_d = 5(sin t − t cos t), z_d = t, ψ_d = 0.
-    **Decision** (MODEL.md): the paper prints y_d = 5(t sin t − t cos t), which is not an involute.
+    **Decision** (README, "Reading the paper", 2): the paper prints y_d = 5(t sin t − t cos t), which
+    is not an involute.
 ``involute_printed``
     The paper's literal y_d = 5(t sin t − t cos t); its ẏ_d(0) = −5.
 ``hover``
@@ -27,6 +28,7 @@ from typing import Callable
 import jax
 import jax.numpy as jnp
 
+from .params import ParameterError
 from .vec3 import shared
 
 
@@ -81,7 +83,8 @@ def _zero_yaw(t):
 
 REFERENCES: dict[str, Reference] = {
     "involute": Reference("involute", _involute, _zero_yaw,
-                          "circle involute 5(cos t + t sin t), 5(sin t - t cos t), t (MODEL.md decision)"),
+                          "circle involute 5(cos t + t sin t), 5(sin t - t cos t), t (the paper's printed y_d "
+                          "is not one: README, \"Reading the paper\", 2)"),
     "involute_printed": Reference("involute_printed", _involute_printed, _zero_yaw,
                                   "paper's printed y_d = 5(t sin t - t cos t)"),
     "hover": Reference("hover", _hover, _zero_yaw, "hold (0, 0, 1)"),
@@ -94,7 +97,8 @@ REFERENCES: dict[str, Reference] = {
 def get_reference(ref: str | Reference | Callable) -> Reference:
     """Look up a built-in by name, pass a :class:`Reference` through, or wrap a function of t.
 
-    A bare callable ``f(t) -> (3,)`` is a position reference with ψ_d = 0.
+    A bare callable ``f(t) -> (3,)`` is a position reference with ψ_d = 0.  Anything else raises
+    :class:`~blfdsc_jax.model.params.ParameterError` (a ``ValueError``), as every bad input does.
     """
     if isinstance(ref, Reference):
         return ref
@@ -102,7 +106,8 @@ def get_reference(ref: str | Reference | Callable) -> Reference:
         try:
             return REFERENCES[ref]
         except KeyError:
-            raise ValueError(f"reference must be one of {', '.join(REFERENCES)}, got {ref!r}") from None
+            raise ParameterError(f"reference must be one of {', '.join(REFERENCES)}, got {ref!r}") from None
     if callable(ref):
         return Reference(getattr(ref, "__name__", "custom"), ref, _zero_yaw, "user function")
-    raise TypeError(f"reference must be a name, a Reference or a function of t, got {ref!r}")
+    raise ParameterError(f"reference must be a name ({', '.join(REFERENCES)}), a Reference or a function of t, "
+                         f"got {ref!r}")

@@ -40,6 +40,10 @@ on the dense output): α̂ is off its converged 5.80427 by 1.2e-2, 1.0e-3, 9e-5 
 1e-7 (702, 1,095, 1,663 steps); over a 512-cell k_ζ × θ(0) sweep every constant that rtol 1e-7
 certifies (``constants_converged``) is within 3.4e-4 of a run at rtol 1e-10 sampled every 5e-5 s,
 k_req within 6.8e-4 (the targets: 2e-3 and 4e-3).  atol keeps the ratio rtol/atol of before."""
+RTOL_EPS = 10
+"""The stiff scheme's rtol must be at least this many machine epsilons of the dtype (float32:
+1.19e-6, float64: 2.2e-15): an error norm finer than that is round-off, and the steps would be
+rejected until they stall."""
 STIFF_DT_MAX = 0.05
 """Default largest step of the stiff scheme (s): its error estimate does not see the dense output
 between steps, so steps are capped (README, "The stiff scheme")."""
@@ -60,11 +64,23 @@ AUTO_MIN_FRACTION = 1e-3
 reported ``numerically_unresolved`` (``stalled``), instead of running for ever."""
 
 
+INT32_MAX = 2 ** 31 - 1
+"""A run counts its steps, blocks and (stiff scheme) metric samples in int32 (:class:`Timing`)."""
+SAMPLE_MARGIN = 64
+"""Sample indices a stiff run may compute past its last one (a pass of the sampler's slots)."""
+
+
 RECORD_SAMPLES = 1001
 """Trajectory samples kept by ``record=True`` unless ``record_every`` is given: the horizon in 1000
 intervals (a fixed count keeps one compiled program for every horizon)."""
 RECORD_BUFFER_MIN = 1024
 """Smallest trajectory buffer (slots) of a compiled program; larger ones are powers of two."""
+RECORD_NUMBERS = 22
+"""Numbers a trajectory slot holds: its time and the 21 of the state (:mod:`.record`)."""
+RECORD_MEMORY_MAX = 2 ** 29
+"""Largest trajectory buffer of a rollout, all its lanes together (bytes, 0.5 GiB): the host copies
+and :func:`blfdsc_jax.sim.rollout.trajectory_signals` take a few times that again (a 1.4 GiB buffer,
+1e-7 s over 0.5 s, peaked at 6.2 GB)."""
 
 
 def record_buffer(n: int) -> int:
@@ -149,23 +165,81 @@ class SimConfig:
             ok = isinstance(self.horizon, (int, float)) and not isinstance(self.horizon, bool) and self.horizon > 0
             object.__setattr__(self, "dt_max", min(default, self.horizon) if ok else default)
         validate_time(self.horizon, self.dt, self.dt_max)
+        if self.dtype not in ("float64", "float32"):
+            raise P.ParameterError(f"dtype must be float64 or float32, got {self.dtype!r}")
         if self.stiff:
             for name in ("rtol", "atol", "sample_dt"):
                 v = getattr(self, name)
                 if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v > 0):
                     raise P.ParameterError(f"{name} must be > 0, got {v!r}")
+            finest = RTOL_EPS * float(np.finfo(self.dtype).eps)
+            if self.rtol < finest:
+                raise P.ParameterError(f"rtol must be >= {RTOL_EPS} eps of {self.dtype} ({finest:.3g}): a finer "
+                                       f"relative tolerance is below what {self.dtype} resolves, got {self.rtol!r}")
             if self.sample_dt > self.horizon:
                 raise P.ParameterError(f"sample_dt must be <= horizon ({self.horizon}), got {self.sample_dt!r}")
         if isinstance(self.check_every, bool) or int(self.check_every) < 1:
             raise P.ParameterError(f"check_every must be a positive integer, got {self.check_every!r}")
-        if self.dtype not in ("float64", "float32"):
-            raise P.ParameterError(f"dtype must be float64 or float32, got {self.dtype!r}")
         if not (isinstance(self.safety, (int, float)) and 0 < self.safety <= 1):
             raise P.ParameterError(f"safety must be in (0, 1], got {self.safety!r}")
         if self.record_every is not None:
             v = self.record_every
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and 0 < v <= self.horizon):
                 raise P.ParameterError(f"record_every must be > 0 and <= horizon ({self.horizon}), got {v!r}")
+            if self.stiff and v < self.sample_dt * (1 - 1e-9):
+                raise P.ParameterError(f"record_every must be >= sample_dt ({self.sample_dt:g} s): the stiff scheme "
+                                       f"records on its metric sample grid, got {v!r}")
+            if not self.stiff and not self.auto and v < self.step * (1 - 1e-9):
+                raise P.ParameterError(f"record_every must be >= the step ({self.step:.3g} s): RK4 records at its "
+                                       f"step points, got {v!r}")
+        self._check_counts()
+        self.check_record_memory(1)
+
+    def record_bytes(self, lanes: int = 1) -> int:
+        """Bytes of the trajectory buffer of ``lanes`` lanes (0 without ``record``)."""
+        return int(lanes) * record_buffer(self.n_record) * RECORD_NUMBERS * jnp.dtype(self.dtype).itemsize
+
+    def check_record_memory(self, lanes: int) -> None:
+        """Refuse a trajectory buffer above :data:`RECORD_MEMORY_MAX` for ``lanes`` lanes, saying how
+        many samples, how much memory and what would fit."""
+        need = self.record_bytes(lanes)
+        if need <= RECORD_MEMORY_MAX:
+            return
+        gib = lambda b: f"{b / 2 ** 30:.3g} GiB"  # noqa: E731
+        runs = f"{lanes} run{'s' if lanes != 1 else ''}"
+        per = int(lanes) * RECORD_NUMBERS * jnp.dtype(self.dtype).itemsize
+        slots = 1 << max(0, (RECORD_MEMORY_MAX // per).bit_length() - 1)  # the largest buffer that fits
+        fix = "record fewer runs at once"
+        if self.record_every is None:
+            raise P.ParameterError(f"record: {runs} x {self.n_record} samples need a {gib(need)} trajectory buffer, "
+                                   f"over its {gib(RECORD_MEMORY_MAX)} limit: {fix}")
+        if slots >= RECORD_BUFFER_MIN:
+            least = _round_up(self.horizon / (slots - 1), 3)
+            fix = f"use record_every >= {least:.3g} s" + (" or record fewer runs at once" if lanes > 1 else "")
+        raise P.ParameterError(f"record_every: {self.n_record} samples (one every {self.record_every:g} s over "
+                               f"{self.horizon:g} s) x {runs} need a {gib(need)} trajectory buffer, over its "
+                               f"{gib(RECORD_MEMORY_MAX)} limit: {fix}")
+
+    def _check_counts(self):
+        """The counts a run keeps in int32 must fit, with the block and sampler arithmetic past them:
+        one line naming the count and what would fit, not an OverflowError from inside the run."""
+        what = f"over the {self.horizon:g} s horizon, more than a run's int32 counter holds"
+        if not self.auto:
+            limit = INT32_MAX - 2 * self.block  # block b's steps b·B ... b·B + B (fixed.py), b up to n/B + 1
+            if self.n_steps > limit:
+                steps = "steps of the stiff scheme" if self.stiff else "RK4 steps"
+                hint = ("use dt auto (its adaptive steps: --dt auto) or a larger dt" if self.stiff else
+                        "use dt auto or the stiff scheme (--dt auto, --scheme stiff), or a larger dt")
+                raise P.ParameterError(f"dt: {self.n_steps} {steps} of {self.step:.3g} s {what} ({limit}): {hint}")
+        elif not self.stiff:
+            fewest = int(math.ceil(self.horizon / self.dt_max - 1e-9))  # dt auto never steps above dt_max
+            if fewest > INT32_MAX:
+                raise P.ParameterError(f"dt_max: at least {fewest} RK4 steps of {self.dt_max:g} s {what} "
+                                       f"({INT32_MAX}): use the stiff scheme (--scheme stiff) or a larger dt_max")
+        if self.stiff and self.n_samples > INT32_MAX - SAMPLE_MARGIN:
+            raise P.ParameterError(f"sample_dt: {self.n_samples} metric samples of the stiff scheme, one every "
+                                   f"{self.sample_dt:g} s, {what} ({INT32_MAX - SAMPLE_MARGIN}): "
+                                   "use a larger sample_dt (--sample-dt)")
 
     @property
     def auto(self) -> bool:
@@ -252,6 +326,14 @@ class SimConfig:
             raise AttributeError(f"SimConfig.{what} is per lane with dt = 'auto' (see the n_steps metric)")
 
 
+def _round_up(x: float, digits: int) -> float:
+    """x rounded up to ``digits`` significant digits (a bound the user can type back)."""
+    if x <= 0:
+        return x
+    scale = 10.0 ** (math.floor(math.log10(x)) - digits + 1)
+    return math.ceil(x / scale * (1 - 1e-12)) * scale
+
+
 def validate_time(horizon, dt, dt_max=DEFAULT_DT_MAX):
     """The time rules: horizon > 0; a fixed dt in (0, horizon]; with dt = "auto", dt_max in (0, horizon]."""
     dt_name = "dt"
@@ -274,18 +356,43 @@ def _as_float(v):
 
 def make_config(*, horizon=DEFAULT_HORIZON, dt=None, reference="involute", check_every=DEFAULT_CHECK_EVERY,
                 record=False, dtype="float64", unroll=1, dt_max=None, safety=AUTO_SAFETY,
-                record_every=None, scheme="rk4", rtol=STIFF_RTOL, atol=STIFF_ATOL,
-                sample_dt=DEFAULT_SAMPLE_DT) -> SimConfig:
-    """A :class:`SimConfig` from loosely typed arguments (numbers coerced, the reference looked up)."""
+                record_every=None, scheme="rk4", rtol=None, atol=None, sample_dt=None) -> SimConfig:
+    """A :class:`SimConfig` from loosely typed arguments (numbers coerced, the reference looked up).
+
+    ``dt_max``, ``rtol``, ``atol`` and ``sample_dt`` are None unless the caller sets them (then the
+    scheme's defaults: :data:`DEFAULT_DT_MAX`/:data:`STIFF_DT_MAX`, :data:`STIFF_RTOL`,
+    :data:`STIFF_ATOL`, :data:`DEFAULT_SAMPLE_DT`); one that would change nothing is refused
+    (:func:`check_unused`)."""
     if dtype in (np.float64, jnp.float64):
         dtype = "float64"
     elif dtype in (np.float32, jnp.float32):
         dtype = "float32"
     opt = lambda v: None if v is None else _as_float(v)  # noqa: E731
-    return SimConfig(horizon=_as_float(horizon), dt=opt(dt),
-                     reference=get_reference(reference), check_every=int(check_every), record=bool(record),
-                     dtype=str(dtype), unroll=int(unroll), dt_max=opt(dt_max), safety=_as_float(safety),
-                     record_every=opt(record_every), scheme=str(scheme), rtol=_as_float(rtol), atol=_as_float(atol),
-                     sample_dt=_as_float(sample_dt))
+    given = {k for k, v in (("dt_max", dt_max), ("rtol", rtol), ("atol", atol), ("sample_dt", sample_dt))
+             if v is not None}
+    or_default = lambda v, default: default if v is None else _as_float(v)  # noqa: E731
+    cfg = SimConfig(horizon=_as_float(horizon), dt=opt(dt),
+                    reference=get_reference(reference), check_every=int(check_every), record=bool(record),
+                    dtype=str(dtype), unroll=int(unroll), dt_max=opt(dt_max), safety=_as_float(safety),
+                    record_every=opt(record_every), scheme=str(scheme), rtol=or_default(rtol, STIFF_RTOL),
+                    atol=or_default(atol, STIFF_ATOL), sample_dt=or_default(sample_dt, DEFAULT_SAMPLE_DT))
+    check_unused(cfg, given)
+    return cfg
+
+
+STIFF_ONLY = ("rtol", "atol", "sample_dt")
+"""Settings of the stiff scheme alone (its tolerances also certify its fixed steps)."""
+
+
+def check_unused(cfg: SimConfig, given) -> None:
+    """The one rule for settings that would change nothing: ``rtol``, ``atol`` and ``sample_dt`` only
+    with the stiff scheme, ``dt_max`` only with ``dt = "auto"``; ``given`` names the ones set."""
+    for name in STIFF_ONLY:
+        if name in given and not cfg.stiff:
+            raise P.ParameterError(f"{name} applies only to the stiff scheme, and this run's scheme is {cfg.scheme}: "
+                                   f"leave {name} out or use the stiff scheme")
+    if "dt_max" in given and not cfg.auto:
+        raise P.ParameterError(f"dt_max applies only with dt = auto, and this run's dt is fixed ({cfg.step:.3g} s): "
+                               "leave dt_max out or use dt auto")
 
 

@@ -3,7 +3,8 @@
 A study is a grid over any canonical parameters (axes, in the order given) with the other
 parameters fixed, plus the simulation settings and the heatmaps to draw.  Everything a study can
 get wrong is checked here (:func:`check_study`), before anything is simulated or written.
-Invalid cells (MODEL.md) are not errors: :func:`invalid_reasons` masks them with their reason.
+Invalid cells (the rules of ``blfdsc list params``) are not errors: :func:`invalid_reasons` masks
+them with their reason.
 The sweep engine that runs a study is :mod:`blfdsc_jax.study.engine`.
 """
 
@@ -19,7 +20,6 @@ import numpy as np
 
 from ..model import params as P
 from ..model.references import REFERENCES
-from ..sim.config import DEFAULT_SAMPLE_DT, STIFF_ATOL, STIFF_RTOL
 from ..sim import rollout as R
 from . import variables as V
 from .views import PlotError, study_plots
@@ -66,9 +66,9 @@ class Study:
     scheme: str = "rk4"  # or "stiff" (sim.config.SCHEMES)
     dt: float | str | None = None  # or "auto"; None: the scheme's default (2.5e-5 s for rk4, auto for stiff)
     dt_max: float | None = None  # dt = "auto" only; None: the scheme's default
-    rtol: float = STIFF_RTOL  # stiff scheme
-    atol: float = STIFF_ATOL
-    sample_dt: float = DEFAULT_SAMPLE_DT
+    rtol: float | None = None  # the stiff scheme only; None: its default (sim.config.STIFF_RTOL)
+    atol: float | None = None
+    sample_dt: float | None = None
     dtype: str = "float64"
     chunk: int = DEFAULT_CHUNK
     check_every: int = 200
@@ -231,14 +231,16 @@ def parse_set_value(name: str, v: Any) -> Any:
         raise StudyError(f"unknown parameter {name!r} in [set]; known: {', '.join(P.CANONICAL_NAMES)}")
     if name == "alpha_tau" and isinstance(v, str) and v.strip().lower() == P.EQ19:
         return P.EQ19
+    axes = f" or three (the phi, theta, psi axes, e.g. {name} = [15, 20, 25])" if name in P.VECTOR_NAMES else ""
+    rule = f"set {name}: takes one number{axes}, got {v!r}"
     if isinstance(v, (list, tuple)):
         if name not in P.VECTOR_NAMES or len(v) != 3:
-            raise StudyError(f"set {name}: takes one number" + (" or three" if name in P.VECTOR_NAMES else ""))
+            raise StudyError(rule)
         return P.per_axis(*(_num(f"set {name}", x) for x in v))
     if isinstance(v, str) and name in P.VECTOR_NAMES and "," in v:
         parts = v.split(",")
         if len(parts) != 3:
-            raise StudyError(f"set {name}: takes one number or three comma-separated numbers, got {v!r}")
+            raise StudyError(rule)
         return P.per_axis(*(_num(f"set {name}", x) for x in parts))
     return _num(f"set {name}", v)
 
@@ -340,13 +342,21 @@ def apply_overrides(st: Study, *, axes: Sequence[Axis] = (), sets: Mapping[str, 
     a --set fixes a parameter (removing a study axis of that name).  A --scheme of the other
     family (rk4 against the stiff ones) without --dt drops the file's dt and dt_max, which were
     chosen for the file's scheme: ``blfdsc sweep studies/default.toml --scheme stiff`` is the
-    stiff scheme's adaptive steps, not fixed Rosenbrock steps of RK4's 2.5e-5 s."""
+    stiff scheme's adaptive steps, not fixed Rosenbrock steps of RK4's 2.5e-5 s.  Likewise
+    ``--scheme rk4`` drops the file's rtol, atol and sample_dt, and a fixed ``--dt`` its dt_max
+    (given anyway they would change nothing, which is refused: :func:`blfdsc_jax.sim.config.check_unused`)."""
     sets = dict(sets or {})
     family = lambda name: "rk4" if str(name).strip() == "rk4" else "stiff"  # noqa: E731
     if scheme is not None and family(scheme) != family(st.scheme) and dt is None:
         st.dt = None
         if dt_max is None:
             st.dt_max = None
+    if scheme is not None and family(scheme) == "rk4" != family(st.scheme):  # the file's stiff-only settings
+        for key, v in (("rtol", rtol), ("atol", atol), ("sample_dt", sample_dt)):
+            if v is None:
+                setattr(st, key, None)
+    if dt is not None and dt != "auto" and dt_max is None:  # a fixed --dt: the file's cap of dt auto is moot
+        st.dt_max = None
     cli_axes = {a.name for a in axes}
     for name in sets:
         if name in cli_axes:
@@ -459,5 +469,5 @@ def grid_values(st: Study) -> dict[str, np.ndarray]:
 
 
 def invalid_reasons(st: Study, flat: Mapping[str, np.ndarray]) -> np.ndarray:
-    """Per cell: '' if valid, else the first rule it breaks (MODEL.md's invalid configurations)."""
+    """Per cell: '' if valid, else the first rule it breaks (the rules of ``blfdsc list params``)."""
     return R.invalid_reasons(flat, st.reference)
