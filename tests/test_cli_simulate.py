@@ -49,6 +49,10 @@ def test_simulate_set_and_summary(capsys):
     assert params.split(None, 1)[1] == "K_eta = (15, 20, 25), A_eta = 60, theta0 = 0.4 (the others as preset paper)"
     assert "run ended                     at the horizon, t = 0.05 s" in out
     assert "up to t =" not in out  # no event: no qualifier
+    located = next(line for line in lines if line.strip().startswith("constants located"))
+    assert located.split()[2] in ("yes", "NO") and "largest error estimate" in located
+    if located.split()[2] == "NO":  # no verdict on (46)-(48) from constants that were not located
+        assert "hold: unknown (constants not located)" in out
 
 
 def test_simulate_summary_without_overrides(capsys):

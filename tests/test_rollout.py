@@ -12,7 +12,8 @@ SHORT = dict(horizon=0.05, dt=2.5e-5)  # one shared compiled config for the quic
 def _same(a, b):
     """Equal up to round-off: 1e-12 of each quantity's scale (a state vector's largest component:
     e.g. the yaw rate is round-off itself, ~1e-8 of the pitch rate, so elementwise relative tests
-    of it mean nothing)."""
+    of it mean nothing; the located constants' error estimates are relative differences of two
+    values that agree to ~1e-5, so their scale is 1, not themselves)."""
     from blfdsc_jax.model.closed_loop import STATE_NAMES
 
     for k in a:
@@ -23,6 +24,8 @@ def _same(a, b):
         np.testing.assert_array_equal(np.isnan(x), np.isnan(y), err_msg=k)
         vector = k.startswith("final_") and k[6:] in STATE_NAMES
         scale = np.nanmax(np.abs(y), axis=-1, keepdims=True) if vector else np.abs(y)
+        if k in ("refine_moved", "locate_gap", "ratio_int_error"):
+            scale = np.ones_like(y)
         with np.errstate(invalid="ignore"):
             bad = np.abs(x - y) > 1e-12 * scale
         assert not np.any(bad & ~np.isnan(y)), (k, x, y)
@@ -122,7 +125,7 @@ def test_invalid_lanes_carry_no_numbers():
     assert r["n_steps"][0] == 0 and r["n_steps"][1] == 2000
     assert bool(r["blf_held"][1]) and bool(r["numerically_resolved"][1])
     r = bj.rollout({"x0": np.array([np.inf, 0.0])}, **SHORT)
-    assert list(r["invalid_reason"]) == ["x0 must be finite", ""] and r["status"][0] == STATUS.index("invalid_config")
+    assert list(r["invalid_reason"]) == ["x0 must be a finite number", ""] and r["status"][0] == STATUS.index("invalid_config")
 
 
 def test_float32_is_selectable_and_close():

@@ -14,7 +14,7 @@ import pytest
 import blfdsc_jax as bj
 from blfdsc_jax.model import closed_loop as CL
 from blfdsc_jax.model.references import get_reference
-from blfdsc_jax.sim import linsolve as LS, stiff
+from blfdsc_jax.sim import extrema, linsolve as LS, stiff
 from blfdsc_jax.sim.config import STATUS
 
 KZ = np.linspace(4.0, 12.0, 8)  # the 8-lane program
@@ -179,8 +179,9 @@ def test_steps_covering_many_samples_fold_them_all():
     """Loose tolerances make the steps long (1 s in < 100 steps: many cover more grid points than
     the SAMPLE_SLOTS of one sampling pass).  Sampling every 1 ms or every 50 ms changes nothing of
     the steps (the same final state, bit for bit), the trajectory recorded at t = 0.1 k is the same
-    dense output either way (round-off of the grid times only), and the 1-ms sups bound the 50-ms
-    ones (a superset of the instants): no pass skips or repeats a grid point."""
+    dense output either way (round-off of the grid times only), and the sups located from the
+    1-ms samples agree with those from the 50-ms ones (refined on the same dense output), and are
+    never below the 50-ms ones' samples: no pass skips or repeats a grid point."""
     kw = dict(horizon=1.0, scheme="stiff", rtol=1e-2, atol=1e-2, record=True, record_every=0.1)  # the program above
     fine = bj.rollout({"k_zeta": KZ}, sample_dt=1e-3, **kw)
     coarse = bj.rollout({"k_zeta": KZ}, sample_dt=0.05, **kw)
@@ -189,9 +190,13 @@ def test_steps_covering_many_samples_fold_them_all():
     np.testing.assert_array_equal(fine["final_zeta"], coarse["final_zeta"])
     np.testing.assert_allclose(fine.t, coarse.t, atol=1e-15)
     np.testing.assert_allclose(fine.trajectory.eta, coarse.trajectory.eta, rtol=0, atol=1e-12)
-    for k in ("c", "max_abs_pitch", "max_abs_e_theta", "filter_error", "eps1"):
-        assert (fine[k] >= coarse[k] - 1e-12).all(), k
-    assert (fine["L_z"] <= coarse["L_z"] + 1e-12).all()
+    assert (fine["locate_gap"] <= extrema.LOCATE_TOL).all()  # 1-ms samples: every constant located
+    # 50-ms samples: where a constant could not be located the run says so (gap > tol, the cells are
+    # not converged); where it could, it agrees with the 1-ms one to twice the tolerance
+    ok = coarse["locate_gap"] <= extrema.LOCATE_TOL
+    assert ok.any() and not coarse["constants_converged"][~ok].any()
+    for k in ("c", "max_abs_pitch", "max_abs_e_theta", "filter_error", "eps1", "L_z"):
+        np.testing.assert_allclose(fine[k][ok], coarse[k][ok], rtol=2 * extrema.LOCATE_TOL, err_msg=k)
 
 
 @pytest.mark.slow  # a float32 program of its own (~20 s of compile)

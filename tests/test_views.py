@@ -144,3 +144,25 @@ def test_range_axes_hold_the_decimals_they_stand_for():
     s = S.parse_axis("k_zeta", "1,15,8")
     assert s.values.tolist() == [1.0, 8.0, 15.0] and s.note == "axis k_zeta: values sorted ascending (given 1,15,8)"
     assert S.parse_axis("k_zeta", "1,8,15").note == ""
+
+
+def test_cells_whose_constants_were_not_located_are_marked_on_the_metrics_made_of_them(tmp_path, monkeypatch):
+    from blfdsc_jax.study import heatmaps
+
+    ds = dataset()
+    ds["conditions_margin"] = ds["margin"]
+    conv = np.ones((3, 2, 3), bool)
+    conv[1, 1, 2] = False  # k=2, a=0.5, b=30
+    ds["constants_converged"] = (("k", "a", "b"), conv)
+    sl = views.slice_view(ds, view(ds, "conditions_margin", at={"b": 30.0}))
+    np.testing.assert_array_equal(sl.unlocated, [[False, False, False], [False, True, False]])
+    sl = views.slice_view(ds, view(ds, "conditions_margin", reduce="max"))  # any reduced cell unlocated
+    assert sl.unlocated[1, 1] and sl.unlocated.sum() == 1
+    assert not views.slice_view(ds, view(ds, "margin", at={"b": 30.0})).unlocated.any()  # not made of constants
+    drawn, mark = [], canvas.mark_cells
+    monkeypatch.setattr(canvas, "mark_cells", lambda ax, mask, xe, ye, **st: (drawn.append((np.asarray(mask), st)),
+                                                                             mark(ax, mask, xe, ye, **st)))
+    heatmaps.heatmap(ds, view(ds, "conditions_margin", at={"b": 30.0}), str(tmp_path / "m.png"))
+    dotted = [m for m, st in drawn if st.get("hatch") == "..."]
+    assert len(dotted) == 1 and dotted[0].sum() == 1 and dotted[0][1, 1]
+    assert (tmp_path / "m.png").stat().st_size > 0

@@ -235,6 +235,9 @@ def summary_text(res, ref, preset, changed, plots) -> str:
     yes = lambda k: "yes" if bool(r[k]) else "NO"  # noqa: E731  (the certificate's own answers)
     unknown = unresolved(res)
     verdict = (lambda k: "unknown") if unknown else yes  # a controller verdict: none from unresolved numbers
+    located = bool(r["constants_converged"])
+    # a verdict on the measured constants: none from constants that were not located to tolerance
+    cverdict = verdict if located else (lambda k: "unknown (constants not located)")
     cfg = res.config
     ended, upto = ending_text(res)
     over = parameters_text(changed)
@@ -257,6 +260,10 @@ def summary_text(res, ref, preset, changed, plots) -> str:
            "no stability bound on the step)" if cfg.stiff else
            f"(RK4 over-amplification {f('rk4_excess', '.2e')}, stiffness dt*rho/2.785 = {f('rk4_stiffness_ratio', '.3f')})"),
         f"  finite                        {yes('finite')}" + ("" if bool(r["finite"]) else f"   (first non-finite at t = {f('t_nonfinite')} s)"),
+        f"  constants located             {yes('constants_converged')}   (largest error estimate {f('locate_gap', '.2g')} "
+        f"of 1e-4" + (f"; ratios' (atol+rtol)/denominator {f('ratio_int_error', '.2g')} of 1e-3; "
+                      f"{int(r['refine_evals'])} refinement evaluations" if cfg.stiff else "")
+        + f"; located values moved up to {f('refine_moved', '.2g')} from the samples)",
         "tracking",
         f"  final |e_zeta|                {f('final_position_error')} m   (at t = {f('t_end')} s)",
         "  RMS |e_zeta| (last quarter)   " + (f"{f('rms_position_error')} m" if np.isfinite(r["rms_position_error"])
@@ -269,13 +276,13 @@ def summary_text(res, ref, preset, changed, plots) -> str:
         "measured constants (28)-(34)" + upto,
         f"  c = sup|T_d|                  {f('c')} N;  S_x {f('S_x')}, S_y {f('S_y')}, L_z = inf T_zd {f('L_z')} N",
         f"  rho (32), k_theta* (34)       {f('rho')}, {f('k_theta_star')} rad  "
-        f"(k_theta <= k_theta*: {verdict('k_theta_ok')})",
-        f"  (16) sup|zdd_d| < g           {verdict('cond16')};  (17) k_zeta < g - eps: {verdict('cond17')}",
+        f"(k_theta <= k_theta*: {cverdict('k_theta_ok')})",
+        f"  (16) sup|zdd_d| < g           {cverdict('cond16')};  (17) k_zeta < g - eps: {cverdict('cond17')}",
         "gain conditions (46)-(48)" + upto,
         f"  delta_bar, delta_hat          {f('delta_bar')}, {f('delta_hat')}",
         f"  alpha_hat, beta = alpha c     {f('alpha_hat')}, {f('beta')}",
         f"  k_req (delta_bar / delta_hat) {f('k_req')} / {f('k_req_hat')}   margin k_zeta/k_req {f('conditions_margin')} "
-        f"(hold: {verdict('conditions_hold')}; binding ({int(r['binding'])}))",
+        f"(hold: {cverdict('conditions_hold')}; binding ({int(r['binding'])}))",
         f"  eps1 = sup|eta_d''|, eps2 = sup|eta_d'|   {f('eps1')}, {f('eps2')};  sup|eta_tilde| {f('filter_error')} rad",
         f"  (19) residual tau2 - alpha_tau tau1 - 1   {f('eq19_residual')}",
     ]

@@ -3,7 +3,8 @@
 
 Numerically unresolved cells are hatched, invalid configurations grey, each with a legend entry:
 neither is ever drawn as a controller failure.  Cells whose run ended early at a controller event
-are marked with a dot (the value holds up to the event), cells reduced over fewer than all of
+are marked with a dot (the value holds up to the event), cells whose metric rests on constants
+that were not located to tolerance are dotted over (``constants_converged``), cells reduced over fewer than all of
 their cells with a +.  Condition boundaries are contour lines.  Every figure's title ends with
 what was run (:func:`blfdsc_jax.study.canvas.footer`).
 """
@@ -57,6 +58,9 @@ MARKS = {  # mask of a Slice → (patch style, legend label)
 }
 EVENT_LABEL = "run ended early at a controller event (value up to it)"
 EVENT_MARK = dict(marker="o", ms=5, mfc="k", mec="w", ls="none")
+UNLOCATED_LABEL = "constants not located to tolerance (value uncertain; constants_converged)"
+UNLOCATED_MARK = dict(fill=False, hatch="...", edgecolor="#222222")
+UNLOCATED_POINT = dict(marker="x", ms=8, mec="#222222", mew=1.5, ls="none")
 PARTIAL_LABEL = "reduced over only some of its cells (the rest invalid, unresolved or without value)"
 PARTIAL_MARK = dict(marker="P", ms=8, mfc="w", mec="k", ls="none")
 
@@ -185,6 +189,10 @@ def _marks(ax, sl, kind, xs, ys, xe, ye):
         if mask.any():
             legend.append(mpatches.Patch(**patch_style, label=text))
     ok = np.isfinite(sl.values) & ~sl.unresolved & ~sl.invalid
+    unloc = sl.unlocated & ok
+    canvas.mark_cells(ax, unloc, xe, ye, **UNLOCATED_MARK)
+    if unloc.any():
+        legend.append(mpatches.Patch(**UNLOCATED_MARK, label=UNLOCATED_LABEL))
     jj, ii = np.nonzero(sl.events & ok)
     if len(ii) and kind != "flag":  # a status map shows the events itself
         ax.plot(xs[ii], ys[jj], **EVENT_MARK)
@@ -210,7 +218,8 @@ def _line(ds, view, sl, path, title, kind, level, write=None) -> str:
             ax.axvspan(xe[a], xe[b], **patch_style)
         if mask.any():
             legend.append(mpatches.Patch(**patch_style, label=text))
-    for mask, mark, text in ((sl.events[0] & ok, EVENT_MARK, EVENT_LABEL), (sl.partial[0] & ok, PARTIAL_MARK, PARTIAL_LABEL)):
+    for mask, mark, text in ((sl.events[0] & ok, EVENT_MARK, EVENT_LABEL), (sl.partial[0] & ok, PARTIAL_MARK, PARTIAL_LABEL),
+                             (sl.unlocated[0] & ok, UNLOCATED_POINT, UNLOCATED_LABEL)):
         if mask.any():
             ax.plot(xs[mask], v[mask], **mark)
             legend.append(plt.Line2D([], [], label=text, **mark))

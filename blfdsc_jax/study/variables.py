@@ -43,6 +43,11 @@ NUMBERS = {
     "t_end": ("time the run reached (the horizon)", "s"),
     "err_max": ("largest error norm of an accepted step of the stiff scheme (certified where <= 1; NaN: RK4)", "1"),
     "n_rejected": ("steps rejected by the stiff scheme's error control", "1"),
+    "refine_moved": ("largest relative move of a located constant from its largest sample", "1"),
+    "locate_gap": ("largest error estimate of a located constant (relative; located where <= 1e-4)", "1"),
+    "ratio_int_error": ("(atol + rtol) / the denominator of alpha_hat, delta_hat at their located points "
+                        "(stiff scheme; trusted where <= 1e-3)", "1"),
+    "refine_evals": ("dense-output evaluations spent locating the constants (stiff scheme)", "1"),
 }
 """Floating and integer metrics → (long_name, units)."""
 
@@ -55,6 +60,7 @@ BOOLEANS = {
     "blf_held": "barrier held: |e_theta(0)| < k_theta and max |e_theta| < k_theta",
     "pitch_held": "pitch held: max |theta| < pi/2",
     "numerically_resolved": "the run is numerically resolved (certificate, README)",
+    "constants_converged": "every sup/inf constant is located to tolerance (locate_gap, ratio_int_error)",
     "config_valid": "the configuration satisfies every parameter rule",
     "stalled": "dt auto needed a step below dt_max/1000 (numerically unresolved)",
 }

@@ -28,6 +28,14 @@ DEFAULT_REDUCE = {"conditions_margin": "min", "conditions_margin_hat": "min", "k
 CLI_NAMES = {"metric": "--metric", "x": "--x", "y": "--y", "at": "--at", "reduce": "--reduce"}
 TOML_NAMES = {"metric": "metrics", "x": "x", "y": "y", "at": "at", "reduce": "reduce"}
 EVENTS = ("barrier_breached", "filter_escaped", "pitch_exceeded")
+ON_CONSTANTS = frozenset({
+    "c", "S_x", "S_y", "L_z", "rho", "k_theta_star", "k_theta_margin", "k_theta_ok", "eps_zdd", "cond16", "cond17",
+    "delta_hat", "alpha_hat", "beta", "k_req", "k_req_hat", "conditions_margin", "conditions_margin_hat",
+    "conditions_hold", "conditions_hold_hat", "binding", "binding_hat", "k_zeta1", "k_zeta2", "k_zeta3", "k_zeta4",
+    "eps1", "eps2", "ub_tau1_term", "ub_tau2_term", "filter_error", "max_abs_pitch", "max_abs_e_theta",
+    "barrier_ratio", "min_T_zd", "max_norm_T_d", "blf_held", "pitch_held"})
+"""Metrics made of the located sups / infs (:mod:`blfdsc_jax.sim.extrema`): a heatmap marks their
+cells whose constants were not located to tolerance (``constants_converged`` False)."""
 """Statuses that end a run early at a controller event (its metrics hold up to the event)."""
 
 
@@ -275,6 +283,7 @@ class Slice:
     invalid: np.ndarray  # bool: grey (every reduced cell invalid)
     partial: np.ndarray  # bool: reduced over fewer than all its cells (the rest invalid, unresolved or no value)
     events: np.ndarray  # bool: some run ended early at a controller event (values up to it)
+    unlocated: np.ndarray  # bool: the metric rests on constants some cell could not locate to tolerance
     text: str  # fixed values and the reduction, for the title
     xs: np.ndarray
     ys: np.ndarray | None
@@ -290,6 +299,10 @@ def slice_view(ds, view: View) -> Slice:
     unres = status == STATUS.index("numerically_unresolved")
     inval = status == STATUS.index("invalid_config")
     events = status.isin([STATUS.index(s) for s in EVENTS])
+    # a metric made of located sups / infs, in a cell whose constants were not located to tolerance
+    # (datasets written before the located constants have no such variable: nothing is marked)
+    unloc = (~sub["constants_converged"].astype(bool) if view.metric in ON_CONSTANTS and "constants_converged" in sub
+             else status != status)
     shown = [view.y, view.x] if view.y else [view.x]
     others = [d for d in status.dims if d not in shown]
     texts = [f"{k} = {float(sub[k]):.4g}" for k in view.at]
@@ -322,13 +335,14 @@ def slice_view(ds, view: View) -> Slice:
         texts.append(what + f"{n} cells each"
                      + (f"; {k} shown cell{'s' if k != 1 else ''} over fewer, marked +)" if k else ")"))
         events = events.any(others)
+        unloc = unloc.any(others)
     else:
         values, v_unres, v_inval = v, unres, inval
     arr = lambda a: _t(a, shown)  # noqa: E731
     return Slice(values=arr(values).astype(float), unresolved=arr(v_unres).astype(bool),
                  invalid=arr(v_inval).astype(bool),
                  partial=np.zeros_like(arr(v_unres), bool) if partial is None else arr(partial).astype(bool),
-                 events=arr(events).astype(bool), text="; ".join(texts),
+                 events=arr(events).astype(bool), unlocated=arr(unloc).astype(bool), text="; ".join(texts),
                  xs=np.asarray(ds[view.x].values, float), ys=None if view.y is None else np.asarray(ds[view.y].values, float))
 
 
