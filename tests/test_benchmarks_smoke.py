@@ -134,3 +134,18 @@ def test_observation_bench_times_its_three_evaluations():
         assert float(line.split()[1]) > 0, line
     cp = subprocess.run([sys.executable, script, "--lanes", "0"], capture_output=True, text=True, timeout=120, cwd=REPO)
     assert cp.returncode == 2 and "--lanes" in cp.stderr
+
+
+@pytest.mark.slow  # three programs of 2x2 lanes of their own
+def test_located_bench_reports_its_three_rows(tmp_path):
+    """`python benchmarks/located_bench.py` (benchmarks/README.md cites it for what the located
+    constants cost) runs as a script and reports each row and the ratio; bad sizes are refused."""
+    script = os.path.join(REPO, "benchmarks", "located_bench.py")
+    out = tmp_path / "located.json"
+    cp = subprocess.run([sys.executable, script, "--lanes-k", "2", "--lanes-theta", "2", "--horizon", "0.2",
+                         "--repeat", "1", "--json", str(out)], capture_output=True, text=True, timeout=900, cwd=REPO)
+    assert cp.returncode == 0, cp.stderr[-2000:]
+    rows = json.loads(out.read_text())["rows"]
+    assert set(rows) == {"stiff", "stiff rtol 1e-5", "rk4 auto"} and all(r["ms_per_rollout"] > 0 for r in rows.values())
+    cp = subprocess.run([sys.executable, script, "--repeat", "0"], capture_output=True, text=True, timeout=120, cwd=REPO)
+    assert cp.returncode == 2 and "--repeat" in cp.stderr
