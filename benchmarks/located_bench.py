@@ -40,6 +40,8 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     if min(a.lanes_k, a.lanes_theta, a.repeat) < 1 or not a.horizon > 0:
         ap.error("--lanes-k, --lanes-theta, --repeat must be >= 1 and --horizon > 0")
+    if a.json and os.path.exists(a.json):
+        ap.error(f"--json: {a.json!r} exists; name a new file (this script never overwrites one)")
     from blfdsc_jax.sim.devices import use_cpu_devices
 
     use_cpu_devices("auto")

@@ -76,11 +76,9 @@ tolerance) is not checked this way: its error at 2.5e-5 s is far below its locat
 
 
 class Tracker(NamedTuple):
-    """Per lane: the last two points, the best located objective per constant, and (stiff
-    scheme) the one pending bracket per constant of the step being sampled."""
+    """Per lane: the last three points, the best located objective per constant, and (stiff
+    scheme) the one pending bracket per constant of the pass of samples being folded."""
 
-    tz: Any  # time of the point before ta (for the error estimate of the vertex, RK4)
-    fz: Any  # (N,) objectives there
     tz: Any  # time of the point before ta (for the vertex's error estimate)
     fz: Any  # (N,) objectives there
     ta: Any  # time of the point before last
@@ -136,7 +134,8 @@ def vertex(t3, f3):
 
 def objective(obs) -> tuple[Any, Any]:
     """(φ, D): the (..., N) objectives of an observation (of scalars, or of (...) arrays), and the
-    ratio denominators (inf for the other constants).  A ratio whose denominator is below the floor (NaN ratio) has φ = −inf."""
+    ratio denominators (inf for the other constants).  A ratio whose denominator is below the
+    floor (NaN ratio) has φ = −inf."""
     def neg_inv_sq(r):
         ok = jnp.isfinite(r) & (r > 0)
         return jnp.where(ok, -1.0 / jnp.where(ok, r, 1.0) ** 2, -jnp.inf)
@@ -204,7 +203,7 @@ def add(tr: Tracker, ts, phis, dens, valid, defer: bool) -> Tracker:
     # the stiff scheme locates a ratio by evaluation only: its objective is smooth where D is one norm
     # passing near zero, but D = ‖e_η‖ + ‖r_τ‖ has a kink wherever either norm does, which no
     # interpolation of the samples sees
-    located = peak & ((err <= LOCATE_TOL) & ~(ratio & defer) | (not defer))
+    located = peak & (((err <= LOCATE_TOL) & ~(ratio & defer)) | (not defer))
     # the best: the tracker's, a located vertex, or a point itself (an extremum at the run's ends,
     # or a monotone edge), with the gap and the ratio denominator of whichever wins
     cand = jnp.concatenate([tr.best[None], jnp.where(located, fv, ninf), phis])
