@@ -38,8 +38,9 @@ the located constants, not the trajectory: Lemma 1's α̂ peaks where its denomi
 vanishes, and there a state error δ moves it by ~δ/D.  Measured on the paper case (10 s, α̂ located
 on the dense output): α̂ is off its converged 5.80427 by 1.2e-2, 1.0e-3, 9e-5 at rtol 1e-5, 1e-6,
 1e-7 (702, 1,095, 1,663 steps); over a 512-cell k_ζ × θ(0) sweep every constant that rtol 1e-7
-certifies (``constants_converged``) is within 3.4e-4 of a run at rtol 1e-10 sampled every 5e-5 s,
-k_req within 6.8e-4 (the targets: 2e-3 and 4e-3).  atol keeps the ratio rtol/atol of before."""
+certifies (``constants_converged``, 195 of the 497 cells the reference certifies) is within
+2.1e-4 of a run at rtol 1e-10 sampled every 5e-5 s, k_req within 4.2e-4 (the targets: 2e-3 and
+4e-3).  atol keeps the ratio rtol/atol of before."""
 RTOL_EPS = 10
 """The stiff scheme's rtol must be at least this many machine epsilons of the dtype (float32:
 1.19e-6, float64: 2.2e-15): an error norm finer than that is round-off, and the steps would be

@@ -35,9 +35,10 @@ against the denominator there (:data:`RATIO_INT_TOL`).  The located value is alw
 (or, for RK4, interpolated) value of the run, and never below the largest sample.
 
 Measured on a 512-cell k_ζ × θ(0) sweep of the paper case (10 s) against the stiff scheme at rtol
-1e-10 sampled every 5e-5 s: at rtol 1e-7 every certified constant within 3.4e-4 relative (α̂), the
-smooth ones within 2e-5; the sampled sups alone were off by up to 50% (α̂ 2.94 against 5.80 on the
-paper case at 1-ms samples).
+1e-10 sampled every 5e-5 s: at rtol 1e-7 every certified constant (195 of 497 cells) within 2.1e-4
+relative (α̂), the smooth ones within 2e-5; RK4 at 2.5e-5 s (268 of 497 certified) within 8.8e-5;
+the sampled sups alone were off by up to 50% (α̂ 2.94 against 5.80 on the paper case at 1-ms
+samples).
 """
 
 from __future__ import annotations
@@ -71,7 +72,7 @@ located point is large against the integrator's error level: (atol + rtol)/D ≤
 spike R = N/D moves by δD/D under a state error δD: measured on the paper case (α̂ at its spike,
 D ≈ 1.5e-4), the located α̂ is off its converged value by 1.2e-2, 1.0e-3 and 9e-5 at rtol 1e-5,
 1e-6, 1e-7, about 0.15 (atol + rtol)/D; over the 512-cell sweep of the module's docstring the
-actual error of the cells this rule certifies at rtol 1e-7 is at most 3.4e-4.  RK4 (no
+actual error of the cells this rule certifies at rtol 1e-7 is at most 2.1e-4.  RK4 (no
 tolerance) is not checked this way: its error at 2.5e-5 s is far below its location error."""
 
 
