@@ -203,11 +203,11 @@ def lane_functions(prog: Program):
         observe = f_obs(p, ref)
 
         def evaluate(tv):
-            here = tv >= ctl.t
-            xc = rosenbrock.interpolate(tab, dense, x0, y, jnp.clip((tv - ctl.t) / h, 0.0, 1.0))
-            xp = rosenbrock.interpolate(tab, ctl.prev_dense, ctl.prev_x, x0,
-                                        jnp.clip((tv - ctl.prev_t) / ctl.prev_h, 0.0, 1.0))
-            xv = jax.tree_util.tree_map(lambda a, b: jnp.where(here, a, b), xc, xp)
+            here = tv >= ctl.t  # this step's dense output, or the one before: choose, then interpolate once
+            pick = lambda a, b: jax.tree_util.tree_map(lambda u, v: jnp.where(here, u, v), a, b)  # noqa: E731
+            start, end, d = pick(x0, ctl.prev_x), pick(y, x0), pick(dense, ctl.prev_dense)
+            t_s, h_s = jnp.where(here, ctl.t, ctl.prev_t), jnp.where(here, h, ctl.prev_h)
+            xv = rosenbrock.interpolate(tab, d, start, end, jnp.clip((tv - t_s) / h_s, 0.0, 1.0))
             return extrema.objective(observe(tv, xv)[1])
 
         return lambda acc: acc._replace(loc=extrema.refine(acc.loc, evaluate, H_FLOOR * tm.horizon))
