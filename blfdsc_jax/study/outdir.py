@@ -183,17 +183,9 @@ class Manifest:
 
     def read(self) -> dict[str, str] | None:
         """The recorded files; None if the directory has no manifest (written before manifests)."""
-        try:
-            with open(self.path) as fh:
-                text = fh.read()
-        except FileNotFoundError:
+        rec = _read_json(self.dir, self.layout.manifest)
+        if rec is _MISSING:
             return None
-        except OSError as e:
-            raise OutDirError(f"output directory {self.dir!r}: cannot read {self.layout.manifest} ({e.strerror})") from None
-        try:
-            rec = json.loads(text)
-        except ValueError:
-            rec = None
         files = rec.get("files") if isinstance(rec, dict) and rec.get("format") == MANIFEST_FORMAT else None
         if not isinstance(files, dict) or not all(isinstance(v, str) for v in files.values()):
             raise OutDirError(f"output directory {self.dir!r}: {self.layout.manifest} is not a blfdsc manifest; "
@@ -309,20 +301,30 @@ def remove_owned(out_dir: str, owned, layout: Layout) -> None:
                 os.rmdir(full)
 
 
-def read_marker(out_dir: str, layout: Layout) -> dict | None:
-    """The marker's contents; None if there is none; :class:`OutDirError` if it is not one of ours."""
-    path = os.path.join(out_dir, layout.marker)
+_MISSING = object()
+
+
+def _read_json(out_dir: str, name: str):
+    """The parsed JSON file ``name`` of an output directory: ``_MISSING`` if there is none, None if
+    it is not JSON; :class:`OutDirError` (one line) if it cannot be read."""
     try:
-        with open(path) as fh:
+        with open(os.path.join(out_dir, name)) as fh:
             text = fh.read()
     except FileNotFoundError:
-        return None
+        return _MISSING
     except OSError as e:
-        raise OutDirError(f"output directory {out_dir!r}: cannot read {layout.marker} ({e.strerror})") from None
+        raise OutDirError(f"output directory {out_dir!r}: cannot read {name} ({e.strerror})") from None
     try:
-        rec = json.loads(text)
+        return json.loads(text)
     except ValueError:
-        rec = None
+        return None
+
+
+def read_marker(out_dir: str, layout: Layout) -> dict | None:
+    """The marker's contents; None if there is none; :class:`OutDirError` if it is not one of ours."""
+    rec = _read_json(out_dir, layout.marker)
+    if rec is _MISSING:
+        return None
     if not isinstance(rec, dict) or "config" not in rec:
         raise OutDirError(f"output directory {out_dir!r}: {layout.marker} is not a blfdsc {layout.what} record; "
                           "choose another --out")
