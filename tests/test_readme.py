@@ -1,7 +1,9 @@
-"""Every snippet of the READMEs (README.md, studies/README.md) and every example study file runs.
+"""Every snippet of the documentation (README.md, studies/README.md and the site's pages docs/**/*.md)
+and every example study file runs.
 
-The blocks are found by their fence language, not by their text, so the READMEs may be rewritten
-freely:
+The blocks are found by their fence language, not by their text, so the pages may be rewritten
+freely.  Each block is in one file only (docs/index.md includes README's sections with
+pymdownx.snippets' ``--8<--`` lines, which are no blocks here), so none runs twice:
 
 * ```python blocks: each runs in a fresh interpreter (cwd a temporary directory, this checkout
   first on ``sys.path``) and must exit 0.  A slow snippet should use a short horizon itself.
@@ -14,7 +16,8 @@ freely:
   directory, are the cheap commands: ``blfdsc simulate ...`` with ``--horizon 0.01`` appended (the
   last ``--horizon`` wins) and ``blfdsc list ...``.  ``sweep`` lines are only parsed (running a study
   is the toml blocks' and the example files' job), and so are ``plot`` lines (they need results)
-  and ``--version``/``--help``.
+  and ``--version``/``--help``.  A command line written in several places is checked once (where it
+  appears first), so the pages may repeat a command at no cost.
 * the example study files ``studies/*.toml``: each runs as ``blfdsc sweep FILE --horizon 0.01
   --chunk 8 --out TMP --quiet``; studies/default.toml is also what README's first command runs.
 
@@ -36,7 +39,8 @@ from blfdsc_jax.cli.common import UsageError
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 READMES = [p for p in (os.path.join(REPO, "README.md"), os.path.join(REPO, "studies", "README.md"))
-           if os.path.exists(p)]
+           if os.path.exists(p)] + sorted(glob.glob(os.path.join(REPO, "docs", "**", "*.md"), recursive=True))
+"""Every page whose blocks and command lines are checked: the two READMEs and the site's pages."""
 FENCE = re.compile(r"^```([\w+-]*)[^\n]*\n(.*?)^```", re.M | re.S)
 INLINE = re.compile(r"(?<!`)`([^`\n]+)`(?!`)")
 
@@ -81,7 +85,8 @@ def _blfdsc_argvs(line):
 
 
 def _commands():
-    """(id, argument text) of every blfdsc command line in bash blocks and inline code."""
+    """(id, argument text) of every distinct blfdsc command line in bash blocks and inline code, at
+    its first place (a command repeated on another page, or in the tour and the guide, runs once)."""
     out = []
     for where, block in _blocks("bash"):
         for line in _command_lines(block):
@@ -91,7 +96,10 @@ def _commands():
         for m in INLINE.finditer(text):
             where = f"{os.path.relpath(path, REPO)}:{text.count(chr(10), 0, m.start()) + 1}"
             out += [(where, args) for args in _blfdsc_argvs(m.group(1))]
-    return out
+    first = {}
+    for where, args in out:
+        first.setdefault(" ".join(args.split()), (where, args))
+    return list(first.values())
 
 
 COMMANDS = _commands()

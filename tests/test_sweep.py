@@ -312,16 +312,16 @@ def test_sweep_dtype_option_reaches_the_study():
     assert sweep.build_study(args).dtype == "float32"
 
 
-def test_the_readme_study_example_is_a_valid_study():
-    """The ```toml block under "Study files" checks and has valid cells (another test runs the snippets)."""
+def test_the_documented_study_example_is_a_valid_study():
+    """The ```toml example of the study-file guide checks and has valid cells (test_readme.py runs it)."""
     import re
     import tomllib
 
     from blfdsc_jax.study import engine as E
 
-    with open(os.path.join(REPO, "README.md")) as fh:
+    with open(os.path.join(REPO, "docs", "guide", "study-files.md")) as fh:
         text = fh.read()
-    block = re.search(r"### Study files\n\n```toml\n(.*?)```", text, re.S).group(1)
+    block = re.search(r"^```toml\n(.*?)^```", text, re.S | re.M).group(1)
     st = S.study_from_dict(tomllib.loads(block), name="example")
     plan = E.plan_study(st)
     assert (plan.reasons == "").all() and len(st.heatmaps) == 2

@@ -22,7 +22,7 @@ def add_parser(sub):
     s.add_argument("--horizon", default=None, metavar="T", help=f"simulated time in s (default {DEFAULT_HORIZON:g})")
     step_args(s, "rk4")
     s.add_argument("--dtype", default="float64", choices=("float64", "float32"),
-                   help="floating-point precision (default float64; float32 is an opt-in, see README, Precision)")
+                   help="floating-point precision (default float64; float32 is an opt-in, see the docs: Schemes, Precision)")
     s.add_argument("--json", action="store_true", help="print exactly one JSON object on stdout")
     s.add_argument("--plot", default=None, metavar="DIR", help="write the Fig. 2 and Fig. 3 PNGs into DIR")
     s.add_argument("--record-every", default=None, metavar="S",

@@ -17,10 +17,10 @@ def add_parser(sub):
     study_args(s, "sweep")
     s.add_argument("--sensitivity", action="append", metavar="NAME",
                    help="also compute d(metric)/d(NAME) of every smooth metric into the dataset as d_<metric>_d_<NAME> "
-                        "(repeatable; replaces the study's sensitivities; one device, README Sensitivities)")
+                        "(repeatable; replaces the study's sensitivities; one device; the docs: Sensitivities)")
     s.add_argument("--distributed", action="store_true",
                    help="call jax.distributed.initialize() first: every process of the job runs its share of the "
-                        "chunks into the shared --out (README, Scaling out)")
+                        "chunks into the shared --out (the docs: Scale-out)")
 
 
 def study_args(s, what: str) -> None:
