@@ -176,7 +176,7 @@ def rollout(params: Mapping[str, Any] | P.Params | None = None, *, preset: str |
     given, or ``dt="auto"``: every batch picks its step from the closed loop's stiffness, at most
     ``dt_max``) or ``"stiff"`` (an L-stable Rosenbrock method, :mod:`blfdsc_jax.sim.stiff`:
     per-lane adaptive steps with ``rtol``/``atol`` by default, or a fixed ``dt``; metrics sampled
-    every ``sample_dt`` s from its dense output; defaults ``rtol`` 1e-5, ``atol`` 1e-7, ``sample_dt``
+    every ``sample_dt`` s from its dense output; defaults ``rtol`` 1e-7, ``atol`` 1e-9, ``sample_dt``
     1e-3 s, given with ``scheme="rk4"`` they are refused, as ``dt_max`` is with a fixed ``dt``:
     :func:`blfdsc_jax.sim.config.check_unused`); the ``n_steps`` and ``min_dt`` metrics say what
     it took.  ``record=True`` keeps the trajectory: ``res.t`` (batch + (n,)) and
