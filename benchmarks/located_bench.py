@@ -8,7 +8,7 @@ cells whose constants are certified (``constants_converged``).  Rows:
 
 * ``stiff``: the defaults (rtol 1e-7, atol 1e-9, metrics sampled every 1e-3 s, located);
 * ``stiff rtol 1e-5``: the tolerance the stiff scheme defaulted to before the constants were
-  located (its constants located too, but not converged: README, "The stiff scheme");
+  located (its constants located too, but not converged: docs/guide/schemes.md, "The stiff scheme");
 * ``rk4 auto``: RK4 with ``dt="auto"``, the card's scheme at its fastest; the target of issue 22
   is stiff at least 4× faster than it.
 

@@ -11,7 +11,7 @@ error and the ratios the conditions need).  This script times, per lane, compile
 * ``reference``: the reference trajectory alone (ζ_d and ψ_d at t).
 
 With 10,000 observations per rollout, ``observation`` ns × 1e4 / (cores) is what the sampling costs
-at the least, before its passes, the dense output and the fold; README ("The stiff scheme") sets
+at the least, before its passes, the dense output and the fold; docs/design-notes.md ("The floor") sets
 it against the time issue 11's targets leave for the sampling.  Best of ``--repeat`` calls.
 
     python benchmarks/observation_bench.py [--lanes 4096] [--repeat 20]

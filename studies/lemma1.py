@@ -7,7 +7,7 @@ the DSC filter surface (21).  Lemma 1 claims ‖h‖ ≤ α (‖e_η‖ + ‖r_�
 needs β = α c.  Along the paper's own run (preset ``paper``, involute, RK4 at 2.5e-5 s, one sample
 per ms) this script writes DIR/lemma1.png (the ratio on a log scale over the terms, the instants
 where the denominator nearly vanishes while η̃ does not shaded) and DIR/lemma1.json (the numbers
-quoted in README.md).  DIR defaults to studies/lemma1 next to this file.
+quoted in docs/paper/lemma1.md).  DIR defaults to studies/lemma1 next to this file.
 """
 
 from __future__ import annotations

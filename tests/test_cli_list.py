@@ -77,7 +77,7 @@ def test_list_params_shows_what_a_plant_value_defaults_to(capsys):
 
 def test_nothing_cites_a_file_the_repository_does_not_have(capsys):
     """MODEL.md is not in the repository: the references' texts (and the package) cite the paper's
-    equations and README's sections instead."""
+    equations and the project's README and docs instead."""
     import os
 
     import blfdsc_jax

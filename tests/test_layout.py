@@ -149,7 +149,7 @@ def test_the_checkers_catch_violations():
 
 def test_ml_dtypes_is_not_the_release_excluded_for_its_import_time():
     """pyproject.toml excludes ml_dtypes 0.7.0 (its import took 0.8-0.9 s here against 0.01 s for
-    0.6.0, paid by every CLI call; README, "Set up"): the installed one honours that."""
+    0.6.0, paid by every CLI call; docs/design-notes.md, "ml_dtypes 0.7.0"): the installed one honours that."""
     from importlib.metadata import version
 
     with open(os.path.join(os.path.dirname(PKG_DIR), "pyproject.toml")) as fh:

@@ -51,7 +51,7 @@ def required_gain(mass, A_min, alpha_zeta, gamma_zeta, delta, beta):
 
 def analyse(k_zeta, mass, A_min, alpha_zeta, gamma_zeta, k_theta, *, c, S_x, S_y, L_z, delta_hat,
             alpha_hat, max_zdd_d):
-    """Per-inequality booleans and margins from measured bounds and gains (README, "Reading the paper", 14-15).
+    """Per-inequality booleans and margins from measured bounds and gains (docs/paper/errata.md, 14-15).
 
     Every input is a scalar (or equally shaped arrays); the result is a dict of arrays.
     """

@@ -1,6 +1,6 @@
 """BLF attitude law (23)-(27) with the pitch barrier |e_θ| < k_θ.
 
-**Decision** (README, "Reading the paper", 6): the torque law (26) is missing from the text; the one that turns the
+**Decision** (docs/paper/errata.md, 6): the torque law (26) is missing from the text; the one that turns the
 open-loop error system (25) into the closed loop (35) is
 
     Jᵀ τ = M_η (η̈_c + A_η ė_η) + V_η (η̇_c + A_η e_η) + K_η r_η + e_η + η̄,

@@ -53,7 +53,7 @@ class Gains(NamedTuple):
 
 
 class Initial(NamedTuple):
-    """Initial pose; velocities, e_f and η̇_c start at zero, η_c(0) = η_d(0) (README, "Reading the paper", 3)."""
+    """Initial pose; velocities, e_f and η̇_c start at zero, η_c(0) = η_d(0) (docs/paper/errata.md, 3)."""
 
     x0: Any  # () m
     y0: Any  # () m
@@ -197,7 +197,7 @@ DEFAULTS: dict[str, Any] = {
     "A_eta": 50.0,
     "tau1": 1e-4,
     "tau2": 1e-3,
-    # Not in the paper (README, "Reading the paper", 4-5): (19) cannot hold with the printed τ₁, τ₂ for any
+    # Not in the paper (docs/paper/errata.md, 4-5): (19) cannot hold with the printed τ₁, τ₂ for any
     # α_τ > 0, so the preset assumes α_τ = 1.  k_θ = 1.3 is the barrier width for which the paper
     # example's barrier holds (|e_θ(0)| ≈ 0.58 < 1.3); (34) would give k_θ* ≈ 0.10.
     "alpha_tau": 1.0,

@@ -8,7 +8,7 @@ Built-ins
 ---------
 ``involute`` (default)
     Circle involute x_d = 5(cos t + t sin t), y_d = 5(sin t − t cos t), z_d = t, ψ_d = 0.
-    **Decision** (README, "Reading the paper", 2): the paper prints y_d = 5(t sin t − t cos t), which
+    **Decision** (docs/paper/errata.md, 2): the paper prints y_d = 5(t sin t − t cos t), which
     is not an involute.
 ``involute_printed``
     The paper's literal y_d = 5(t sin t − t cos t); its ẏ_d(0) = −5.
@@ -84,7 +84,7 @@ def _zero_yaw(t):
 REFERENCES: dict[str, Reference] = {
     "involute": Reference("involute", _involute, _zero_yaw,
                           "circle involute 5(cos t + t sin t), 5(sin t - t cos t), t (the paper's printed y_d "
-                          "is not one: README, \"Reading the paper\", 2)"),
+                          "is not one: docs/paper/errata.md, 2)"),
     "involute_printed": Reference("involute_printed", _involute_printed, _zero_yaw,
                                   "paper's printed y_d = 5(t sin t - t cos t)"),
     "hover": Reference("hover", _hover, _zero_yaw, "hold (0, 0, 1)"),

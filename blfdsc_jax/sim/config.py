@@ -31,7 +31,7 @@ SCHEMES = ("rk4", "rodas5p", "rodas4p", "rodas4")
 L-stable Rosenbrock methods of :mod:`blfdsc_jax.sim.tableaus` (adaptive with ``dt = "auto"``, the
 default for them, or a fixed step)."""
 STIFF_ALIAS = "rodas5p"
-"""What ``scheme = "stiff"`` means (chosen by measurement: README, "The stiff scheme")."""
+"""What ``scheme = "stiff"`` means (chosen by measurement: docs/guide/schemes.md, "The stiff scheme")."""
 STIFF_RTOL, STIFF_ATOL = 1e-7, 1e-9
 """Default tolerances of the adaptive stiff scheme (per state component, Hairer's RMS norm).  Set by
 the located constants, not the trajectory: Lemma 1's α̂ peaks where its denominator nearly
@@ -47,7 +47,7 @@ RTOL_EPS = 10
 rejected until they stall."""
 STIFF_DT_MAX = 0.05
 """Default largest step of the stiff scheme (s): its error estimate does not see the dense output
-between steps, so steps are capped (README, "The stiff scheme")."""
+between steps, so steps are capped (docs/guide/schemes.md, "The stiff scheme")."""
 DEFAULT_SAMPLE_DT = 1e-3
 """Spacing (s) of the metric samples of the stiff scheme, taken from its dense output."""
 
@@ -56,7 +56,7 @@ STATUS = ("ok", "barrier_breached", "filter_escaped", "pitch_exceeded", "numeric
 
 
 DEFAULT_DT_MAX = 2.5e-4
-"""Largest step of ``dt = "auto"`` (s): an accuracy cap, 10x the fixed default (see README)."""
+"""Largest step of ``dt = "auto"`` (s): an accuracy cap, 10x the fixed default (docs/guide/choosing-steps.md)."""
 AUTO_SAFETY = 0.8
 """``dt = "auto"`` steps at this fraction of the largest stable step (margin for the stiffness
 growing between two spectral checks faster than the cos²θ predictor says)."""

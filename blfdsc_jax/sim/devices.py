@@ -8,7 +8,7 @@ On a GPU machine that is every local GPU.  On a CPU, XLA runs one computation on
 with ``"auto"`` (one device per core this process may run on).
 
 Across several hosts, start every process with ``jax.distributed.initialize()``; each process then
-runs its own share of a sweep's chunks on its own local devices (README, "Scaling out").
+runs its own share of a sweep's chunks on its own local devices (docs/guide/scale-out.md).
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """Streaming per-run measurements, accumulated inside the RK4 scan (memory independent of steps).
 
 At every RK4 step point (and at t = 0) :func:`observe` evaluates the quantities the gain
-conditions need (README, "What each run measures": (16)-(17), (28)-(34), δ of Section 5, α of
+conditions need (docs/guide/dataset.md, "What each run measures": (16)-(17), (28)-(34), δ of Section 5, α of
 Lemma 1, ε₁, ε₂ of (52)-(53)); :func:`update` folds them into running sup / inf / sums, and
 :func:`locate` into the located extrema (:mod:`.extrema`).  A lane stops accumulating at its first *event*: non-finite state, barrier breach
 (|e_θ| ≥ k_θ) or auxiliary-filter escape (11); the event times are kept.  Every
@@ -27,14 +27,14 @@ from . import extrema
 from .config import CERTIFICATE_TOL
 
 ESCAPE_E_F = 14.0
-"""|e_f| beyond which the filter (11) has escaped: |tanh e_f| within 1.4e-12 of 1 (README, "What each
-run measures")."""
+"""|e_f| beyond which the filter (11) has escaped: |tanh e_f| within 1.4e-12 of 1 (docs/paper/errata.md,
+10)."""
 ESCAPE_NEAR_E_F = 4.0
 """A lane whose state turns non-finite right after a step point with |e_f| ≥ 4 (|tanh e_f| > 0.9993)
 has escaped: from there (11) reaches its singularity within ~(1 − tanh e_f)/|d tanh e_f/dt|, far less
 than one step, so the blow-up is the controller's finite-time escape, not the integrator's."""
 RATIO_FLOOR = 1e-9
-"""Denominators below this are skipped in the sup-ratios δ̂ and α̂ (README, "What each run measures")."""
+"""Denominators below this are skipped in the sup-ratios δ̂ and α̂ (docs/guide/dataset.md, "What each run measures")."""
 
 
 class Obs(NamedTuple):

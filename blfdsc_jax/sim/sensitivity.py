@@ -9,7 +9,7 @@ step sequence, accurate to the integrator's tolerance.  In the stiff scheme the 
 step is held too (a W-method on the tangent; its second derivatives are not traced).  The metrics differentiated are
 :data:`SMOOTH`; the others are not smooth functions of the parameters (statuses, flags, counts,
 event and sample times are piecewise constant; α̂ is the sup of a ratio whose denominator nearly
-vanishes along the run, README "Reading the paper", 17, and everything derived from it inherits its jumps).
+vanishes along the run, docs/paper/lemma1.md, and everything derived from it inherits its jumps).
 """
 
 from __future__ import annotations

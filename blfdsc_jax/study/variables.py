@@ -59,7 +59,7 @@ BOOLEANS = {
     "conditions_hold_hat": "(46)-(48) hold with delta_hat: k_zeta > k_req_hat",
     "blf_held": "barrier held: |e_theta(0)| < k_theta and max |e_theta| < k_theta",
     "pitch_held": "pitch held: max |theta| < pi/2",
-    "numerically_resolved": "the run is numerically resolved (certificate, README)",
+    "numerically_resolved": "the run is numerically resolved (certificate: docs/guide/schemes.md)",
     "constants_converged": "every sup/inf constant is located to tolerance (locate_gap, ratio_int_error)",
     "config_valid": "the configuration satisfies every parameter rule",
     "stalled": "dt auto needed a step below dt_max/1000 (numerically unresolved)",
@@ -80,7 +80,7 @@ COMPONENTS = {"xyz": ("inertial axis", ("x", "y", "z")), "angle": ("ZYX Euler an
 
 BINDING_MEANINGS = ("none_invalid_cell", "eq46_delta_coupling", "eq47_beta_position", "eq48_beta_attitude")
 FLAGS = {
-    "status": ("run status (README)", tuple(range(len(STATUS))), STATUS),
+    "status": ("run status (docs/guide/dataset.md)", tuple(range(len(STATUS))), STATUS),
     "binding": ("which of (46), (47), (48) contributes most to k_req", (0,) + BINDING_CODES, BINDING_MEANINGS),
     "binding_hat": ("which of (46), (47), (48) contributes most to k_req_hat", (0,) + BINDING_CODES, BINDING_MEANINGS),
 }
