@@ -123,7 +123,7 @@ def test_package_entry_point_and_lazy_imports():
 
 
 def test_observation_bench_times_its_three_evaluations():
-    """`python benchmarks/observation_bench.py` (README cites it for the sampling's floor) runs as a
+    """`python benchmarks/observation_bench.py` (docs/design-notes.md cites it for the sampling's floor) runs as a
     script and prints a positive time per lane for each evaluation; bad sizes are refused."""
     script = os.path.join(REPO, "benchmarks", "observation_bench.py")
     cp = subprocess.run([sys.executable, script, "--lanes", "8", "--repeat", "1"], capture_output=True, text=True,

@@ -81,7 +81,7 @@ def _fake_frontier(monkeypatch, tmp_path, capsys, statuses, *argv):
 
 
 def test_the_summary_says_where_invalid_values_bound_the_search(monkeypatch, tmp_path, capsys):
-    """The README promises invalid values inside the range "bound the search and are said so": the cell's
+    """docs/guide/frontiers.md promises invalid values inside the range "bound the search and are said so": the cell's
     line says where, also when nothing changes in the valid part (k_zeta = -1:4, or theta0 = 0:2 with the
     stiff scheme, said "the cell: no change" with bounded_by_invalid True)."""
     rk4 = lambda th: OK if th <= 1.25 else UNR if th < np.pi / 2 else INV  # noqa: E731  (the issue's scan)

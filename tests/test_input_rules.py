@@ -146,7 +146,7 @@ def test_options_that_change_nothing_are_refused_by_one_rule():
 
 
 def test_a_study_file_with_an_option_that_changes_nothing_is_refused(tmp_path, capsys):
-    """README: dt_max "only with dt = auto": a study file saying otherwise is bad input (exit 2,
+    """docs/guide/study-files.md: dt_max "only with dt = auto": a study file saying otherwise is bad input (exit 2,
     nothing written); an option the command line makes moot (another scheme family, a fixed --dt)
     drops the file's, as --scheme already dropped the file's dt."""
     from blfdsc_jax.cli import main
@@ -185,5 +185,5 @@ def test_a_relative_tolerance_below_the_dtype_resolution_is_refused():
                             "what float32 resolves, got 1e-12")
     with pytest.raises(bj.ParameterError, match=r"^rtol must be >= 10 eps of float64 \(2.22e-15\)"):
         make_config(horizon=1.0, scheme="stiff", rtol=1e-16)
-    make_config(horizon=1.0, scheme="stiff", dtype="float32", rtol=1e-4)  # the README's float32 example
+    make_config(horizon=1.0, scheme="stiff", dtype="float32", rtol=1e-4)  # the float32 example of docs/guide/schemes.md
     make_config(horizon=1.0, scheme="stiff", rtol=1e-12)
