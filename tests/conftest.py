@@ -49,6 +49,18 @@ def rng():
     return np.random.default_rng(20261213)
 
 
+@pytest.fixture
+def drawn_figures(monkeypatch):
+    """Every figure the code under test closes (after writing it, so drawn), kept open for inspection."""
+    import matplotlib.pyplot as plt
+
+    figs, close = [], plt.close
+    monkeypatch.setattr(plt, "close", lambda fig=None: figs.append(fig))
+    yield figs
+    for fig in figs:
+        close(fig)
+
+
 ESCAPE_CASE = {"theta0": 0.0, "k_zeta": 1.0}
 """Paper gains but k_zeta = 1 on the involute: the filter (11) escapes at t ~ 1.739 s."""
 

@@ -3,6 +3,7 @@ what they left out, the worst status by a stated order, file names, tick labels,
 decimal grid values of range axes.  Synthetic datasets: nothing is simulated here."""
 
 import json
+import re
 
 import numpy as np
 import pytest
@@ -166,3 +167,124 @@ def test_cells_whose_constants_were_not_located_are_marked_on_the_metrics_made_o
     dotted = [m for m, st in drawn if st.get("hatch") == "..."]
     assert len(dotted) == 1 and dotted[0].sum() == 1 and dotted[0][1, 1]
     assert (tmp_path / "m.png").stat().st_size > 0
+
+
+def _balanced(line: str) -> bool:
+    """No ``$...$`` span and no parenthesis of ``line`` is cut by a line break."""
+    outside = re.sub(r"(?<!\\)\$.*?(?<!\\)\$", "", line)
+    depth = 0
+    for ch in outside:
+        depth += {"(": 1, ")": -1}.get(ch, 0)
+        if depth < 0:
+            return False
+    return line.replace(r"\$", "").count("$") % 2 == 0 and depth == 0
+
+
+def _draw(ds, v, path, prefix=""):
+    from blfdsc_jax.study import heatmaps
+
+    heatmaps.heatmap(ds, v, str(path), title_prefix=prefix)
+
+
+def test_titles_wrap_between_phrases_never_inside_math_or_parentheses(tmp_path, drawn_figures):
+    """Issue 23: blf_held.png showed raw LaTeX (the wrap split its `$...$`); the sensitivity map's long
+    title wrapped inside a parenthesis.  Every title and label goes through canvas.wrap."""
+    ds = dataset()
+    ds["blf_held"] = ds["held"]
+    ds["d_rms_position_error_d_k_zeta"] = (ds["margin"].dims, ds["margin"].values,
+                                           V.attributes("d_rms_position_error_d_k_zeta"))
+    _draw(ds, view(ds, "blf_held", at={"b": 10.0}), tmp_path / "b.png",
+          "Default study: k_zeta x theta(0), paper vehicle")
+    _draw(ds, view(ds, "d_rms_position_error_d_k_zeta", at={"b": 10.0}), tmp_path / "d.png",
+          "Sensitivities: the tracking error against the position gain, at the paper's vehicle and gains")
+    titles = [fig.axes[0].get_title() for fig in drawn_figures]
+    assert len(titles) == 2 and all(t.count("\n") >= 2 for t in titles)  # long enough to be wrapped
+    colour_bar = drawn_figures[1].axes[1].get_ylabel()
+    for text in titles + [colour_bar]:
+        for line in text.splitlines():
+            assert _balanced(line), line
+    assert r"barrier held: $|e_\theta(0)| < k_\theta$ and $\max|e_\theta| < k_\theta$" in titles[0]
+    # the rules of the helper: phrase ends first (":" before ","), a $...$ span never split
+    assert canvas.wrap("Study title, with a comma: the metric, its detail $a + b + c$", 40).splitlines() == \
+        ["Study title, with a comma:", "the metric, its detail $a + b + c$"]
+    assert canvas.wrap("x $a b c d e f g h$", 6).splitlines() == ["x", "$a b c d e f g h$"]
+    assert canvas.wrap("a (b c d e f) g", 8).splitlines() == ["a (b c d", "e f) g"]  # longer than a line
+    assert canvas.wrap("an (unpaired parenthesis is plain text", 12).splitlines() == \
+        ["an (unpaired", "parenthesis", "is plain", "text"]
+
+
+def test_the_margin_title_says_its_rule_once():
+    """Issue 23: "((46)-(48) hold where >= 1)": a doubled parenthesis."""
+    from blfdsc_jax.study import heatmaps
+
+    ds = dataset()
+    ds["conditions_margin"] = ds["margin"]
+    ds["conditions_margin_hat"] = ds["margin"]
+    title, quantity, kind, level = heatmaps.style(ds, view(ds, "conditions_margin", at={"b": 10.0}))
+    assert title == r"gain-condition margin $k_\zeta / k_{req}$ with $\bar\delta$: (46)-(48) hold where $\geq 1$"
+    assert quantity == r"gain-condition margin $k_\zeta / k_{req}$ with $\bar\delta$" and (kind, level) == ("log", 1.0)
+    for name, (q, rule, _, _) in heatmaps.METRICS.items():
+        assert "((" not in q + (rule or "") and "))" not in q + (rule or ""), name
+
+
+def test_log_ticks_are_enough_in_one_style():
+    """Issue 23: log colour bars had 2 labelled ticks over 0.4-1.5 decades, and "4.2x10^0, 4.18x10^0"
+    on a narrow range."""
+    ticks, texts = canvas.log_ticks(0.0045, 0.0122)  # rms_position_error of the default study
+    assert texts == ["0.005", "0.006", "0.007", "0.008", "0.009", "0.01"]
+    assert canvas.log_ticks(0.0078, 0.026)[1] == ["0.008", "0.009", "0.01", "0.02"]  # its filter_error
+    assert canvas.log_ticks(0.1, 10.0)[1] == ["0.1", "0.2", "0.5", "1", "2", "5", "10"]
+    assert canvas.log_ticks(4.17, 4.21)[1] == ["4.17", "4.18", "4.19", "4.20", "4.21"]  # plain, one format
+    assert canvas.log_ticks(1e-9, 1e-2)[1] == [f"$10^{{{e}}}$" for e in range(-9, -1)]  # decades, powers
+    assert canvas.log_ticks(1e-7, 4e-7)[1] == ["$10^{-7}$", r"$2\times10^{-7}$", r"$3\times10^{-7}$",
+                                               r"$4\times10^{-7}$"]
+    assert canvas.log_ticks(4.161e-6, 4.199e-6)[1] == [rf"${m}\times10^{{-6}}$" for m in ("4.165", "4.170", "4.175",
+                                                                                            "4.180", "4.185", "4.190",
+                                                                                            "4.195")]
+    assert canvas.log_ticks(0.00903, 0.01175)[1] == ["0.0095", "0.0100", "0.0105", "0.0110", "0.0115"]
+    assert len(canvas.log_ticks(1e-12, 1e12)[0]) <= 10
+    for lo, hi in ((0.0045, 0.0122), (4.17, 4.21), (1e-9, 1e-2), (0.3, 300.0)):
+        ticks, _ = canvas.log_ticks(lo, hi)
+        assert len(ticks) >= 3 and all(lo <= t <= hi for t in ticks)
+
+
+def test_a_log_colour_bar_and_a_log_line_use_those_ticks(tmp_path, drawn_figures):
+    ds = dataset()
+    ds["rms_position_error"] = ds["margin"] * 0 + np.linspace(0.0045, 0.0122, 18).reshape(3, 2, 3)
+    _draw(ds, view(ds, "rms_position_error", at={"b": 20.0}), tmp_path / "r.png")
+    bar = drawn_figures[0].axes[1]
+    labels = [t.get_text() for t in bar.get_yticklabels()]
+    assert len(labels) >= 4 and all(r"\times" not in t for t in labels), labels
+    assert not [t for t in bar.yaxis.get_minorticklabels() if t.get_text()]
+    ds["rms_position_error"] = 10.0 ** (1.5 * ds["k"] - 6.5) + 0 * ds["margin"].fillna(0)  # 1e-5 to 1e-2 along k
+    _draw(ds, view(ds, "rms_position_error", y=None, at={"a": 0.0, "b": 30.0}), tmp_path / "l.png")
+    ax = drawn_figures[1].axes[0]
+    assert ax.get_yscale() == "log" and all(t.get_text().startswith("$") for t in ax.get_yticklabels())
+
+
+def test_every_parameter_axis_is_labelled_in_one_style():
+    """Issue 23: "position gain $k_zeta$ (1/s)" beside raw "force_y (N)" and "plant_mass (kg)"."""
+    from blfdsc_jax.model import params as P
+
+    assert set(canvas.PARAMETER_LABELS) == set(P.CANONICAL_NAMES)
+    for name in P.CANONICAL_NAMES:
+        text, unit = canvas.label(name), P.INFO[name][2]
+        assert re.fullmatch(r"[a-zA-Z][a-zA-Z -]+ \$[^$ ]+\$( \(.+\))?", text), text
+        assert text.endswith(f" ({unit.replace('^2', '$^2$')})") if unit and unit != "1" else "(" not in text, text
+        assert "_" not in re.sub(r"\$.*?\$", "", text), text  # words, not the raw name
+    assert canvas.label("force_y") == "disturbance force $F_y$ (N)"
+    assert canvas.label("plant_mass") == "plant mass $m_p$ (kg)"
+    assert canvas.label("Ixx") == "inertia $I_{xx}$ (kg m$^2$)"
+    assert canvas.label("theta0") == r"initial pitch $\theta(0)$ (rad)"
+    assert canvas.value_label("theta0", 0.6) == r"initial pitch $\theta(0)$ = 0.6 rad"
+
+
+def test_a_line_plot_labels_its_y_axis(tmp_path, drawn_figures):
+    """Issue 23: the 1-D line plot had no y-axis label: it says the quantity and its unit."""
+    ds = dataset()
+    ds["rms_position_error"] = ds["margin"] * 1e-3
+    _draw(ds, view(ds, "rms_position_error", y=None, at={"a": 0.0, "b": 20.0}), tmp_path / "l.png")
+    _draw(ds, view(ds, "margin", y=None, at={"a": 0.0}), tmp_path / "m.png")
+    assert drawn_figures[0].axes[0].get_ylabel() == r"RMS tracking error $\|e_\zeta\|$, last quarter (m)"
+    assert drawn_figures[0].axes[0].get_xlabel() == "k"  # not a parameter: its name
+    assert drawn_figures[1].axes[0].get_ylabel() == "margin"

@@ -28,27 +28,32 @@ from .largest import largest_heatmap  # noqa: E402
 from .variables import METRIC_INFO  # noqa: E402
 from .views import Largest, View, dataset_kind, slice_view, study_plots  # noqa: E402
 
-# metric: (title, kind, contour level or None); others: their long name, drawn by their kind
+# metric: (quantity with its unit, the rule its contour marks or None, kind, contour level or None);
+# the title is "quantity: rule", the colour bar (or the line's y axis) says the quantity.
+# Other metrics: their long name and unit, drawn by their kind.
 METRICS = {
-    "conditions_margin": (r"gain-condition margin $k_\zeta / k_{req}$ with $\bar\delta$ ((46)-(48) hold where $\geq 1$)",
-                          "log", 1.0),
-    "conditions_margin_hat": (r"gain-condition margin $k_\zeta / \hat k_{req}$ with measured $\hat\delta$", "log", 1.0),
-    "blf_held": (r"barrier held: $|e_\theta(0)| < k_\theta$ and $\max|e_\theta| < k_\theta$", "bool", None),
-    "pitch_held": (r"pitch held: $\max|\theta| < \pi/2$", "bool", None),
-    "rms_position_error": (r"RMS tracking error $\|e_\zeta\|$, last quarter (m)", "log", None),
-    "final_position_error": (r"final tracking error $\|e_\zeta(T)\|$ (m)", "log", None),
-    "filter_error": (r"DSC filter error $\sup\|\tilde\eta\|$ (rad)", "log", None),
-    "k_theta_margin": (r"$k_\theta^* - k_\theta$ (rad): (34) satisfied where $\geq 0$", "diverging", 0.0),
-    "barrier_ratio": (r"barrier use $\max|e_\theta| / k_\theta$", "linear", 1.0),
-    "max_abs_pitch": (r"$\max|\theta|$ (rad)", "linear", math.pi / 2),
-    "eps1": (r"$\epsilon_1 = \sup\|\ddot\eta_d\|$ (rad/s$^2$)", "log", None),
-    "eps2": (r"$\epsilon_2 = \sup\|\dot\eta_d\|$ (rad/s)", "log", None),
-    "status": ("run status", "flag", None),
-    "ub_tau1_term": (r"ultimate-bound term $(\tau_1 \epsilon_1)^2$ of (53) (rad$^2$)", "log", None),
-    "ub_tau2_term": (r"ultimate-bound term $(\tau_2 \epsilon_2)^2$ of (53) (rad$^2$)", "log", None),
-    "alpha_hat": (r"measured Lemma 1 constant $\hat\alpha$", "log", None),
-    "k_req": (r"required gain $k_{req}$ of (46)-(48) with $\bar\delta$ (1/s)", "log", None),
+    "conditions_margin": (r"gain-condition margin $k_\zeta / k_{req}$ with $\bar\delta$",
+                          r"(46)-(48) hold where $\geq 1$", "log", 1.0),
+    "conditions_margin_hat": (r"gain-condition margin $k_\zeta / \hat k_{req}$ with measured $\hat\delta$",
+                              r"(46)-(48) hold where $\geq 1$", "log", 1.0),
+    "blf_held": (r"barrier held: $|e_\theta(0)| < k_\theta$ and $\max|e_\theta| < k_\theta$", None, "bool", None),
+    "pitch_held": (r"pitch held: $\max|\theta| < \pi/2$", None, "bool", None),
+    "rms_position_error": (r"RMS tracking error $\|e_\zeta\|$, last quarter (m)", None, "log", None),
+    "final_position_error": (r"final tracking error $\|e_\zeta(T)\|$ (m)", None, "log", None),
+    "filter_error": (r"DSC filter error $\sup\|\tilde\eta\|$ (rad)", None, "log", None),
+    "k_theta_margin": (r"$k_\theta^* - k_\theta$ (rad)", r"(34) satisfied where $\geq 0$", "diverging", 0.0),
+    "barrier_ratio": (r"barrier use $\max|e_\theta| / k_\theta$", None, "linear", 1.0),
+    "max_abs_pitch": (r"$\max|\theta|$ (rad)", None, "linear", math.pi / 2),
+    "eps1": (r"$\epsilon_1 = \sup\|\ddot\eta_d\|$ (rad/s$^2$)", None, "log", None),
+    "eps2": (r"$\epsilon_2 = \sup\|\dot\eta_d\|$ (rad/s)", None, "log", None),
+    "status": ("run status", None, "flag", None),
+    "ub_tau1_term": (r"ultimate-bound term $(\tau_1 \epsilon_1)^2$ of (53) (rad$^2$)", None, "log", None),
+    "ub_tau2_term": (r"ultimate-bound term $(\tau_2 \epsilon_2)^2$ of (53) (rad$^2$)", None, "log", None),
+    "alpha_hat": (r"measured Lemma 1 constant $\hat\alpha$", None, "log", None),
+    "k_req": (r"required gain $k_{req}$ of (46)-(48) with $\bar\delta$ (1/s)", None, "log", None),
 }
+LABEL_WIDTH = 55
+"""Characters per line of a colour bar's or a y axis's label (wrapped by :func:`.canvas.wrap`)."""
 STATUS_COLORS = {"ok": "#4daf4a", "barrier_breached": "#e41a1c", "filter_escaped": "#984ea3",
                  "pitch_exceeded": "#ff7f00", "numerically_unresolved": "#ffffff", "invalid_config": "#bdbdbd"}
 MARKS = {  # mask of a Slice → (patch style, legend label)
@@ -65,22 +70,24 @@ PARTIAL_LABEL = "reduced over only some of its cells (the rest invalid, unresolv
 PARTIAL_MARK = dict(marker="P", ms=8, mfc="w", mec="k", ls="none")
 
 
-def style(ds, view: View) -> tuple[str, str, float | None]:
-    """(title, kind, contour level) of a view: 'log', 'linear', 'diverging', 'fraction', 'bool' or 'flag'."""
+def style(ds, view: View) -> tuple[str, str, str, float | None]:
+    """(title, quantity, kind, contour level) of a view.  The quantity (with its unit) labels the
+    colour bar or the line's y axis; the title adds the rule the contour marks.  Kinds: 'log',
+    'linear', 'diverging', 'fraction', 'bool' or 'flag'."""
     if view.metric in METRICS:
-        title, kind, level = METRICS[view.metric]
+        quantity, rule, kind, level = METRICS[view.metric]
     else:
         attrs = ds[view.metric].attrs
         long_name = attrs.get("long_name", METRIC_INFO.get(view.metric, (view.metric,))[0])
         units = attrs.get("units", "")
-        title = long_name + (f" ({units})" if units and units != "1" else "")
+        quantity, rule = long_name + (f" ({units})" if units and units != "1" else ""), None
         kind, level = {"bool": "bool", "flag": "flag"}.get(view.kind, "linear"), None
     if view.component:
-        title += f", component {view.component}"
+        quantity += f", component {view.component}"
     reduced = [d for d in ds["status"].dims if d not in (view.x, view.y) and d not in view.at]
     if kind == "bool" and view.reduction == "mean" and reduced:
-        kind, title = "fraction", f"fraction of cells with {title}"
-    return title, kind, level
+        kind, quantity = "fraction", f"fraction of cells with {quantity}"
+    return quantity + (f": {rule}" if rule else ""), quantity, kind, level
 
 
 def heatmap(ds, view: View, path: str, title_prefix: str = "", write=None) -> str:
@@ -88,10 +95,10 @@ def heatmap(ds, view: View, path: str, title_prefix: str = "", write=None) -> st
     ``write(path, bytes)``, :func:`.canvas.save`): a heatmap over x and y, or along x alone a line
     (numbers) or a one-row strip (booleans, status, codes)."""
     sl = slice_view(ds, view)
-    title, kind, level = style(ds, view)
+    title, quantity, kind, level = style(ds, view)
     full_title = (title_prefix + ": " if title_prefix else "") + title + (f"\n{sl.text}" if sl.text else "")
     if view.y is None and kind not in ("bool", "flag"):
-        return _line(ds, view, sl, path, full_title, kind, level, write)
+        return _line(ds, view, sl, path, full_title, quantity, kind, level, write)
     fig, ax = plt.subplots(figsize=(7.8, 5.6) if view.y else (7.8, 2.8))
     xs, xe = canvas.set_axis(ax, "x", view.x, sl.xs)
     if view.y:
@@ -109,7 +116,7 @@ def heatmap(ds, view: View, path: str, title_prefix: str = "", write=None) -> st
         legend = [mpatches.Patch(facecolor="#1a9850", label="holds"), mpatches.Patch(facecolor="#d7301f", label="fails")]
         legend += _contour(ax, xs, ys, shown, 0.5, "boundary")
     else:
-        legend = _numbers(fig, ax, shown, kind, level, title, xs, ys, xe, ye)
+        legend = _numbers(fig, ax, shown, kind, level, quantity, xs, ys, xe, ye)
     legend += _marks(ax, sl, kind, xs, ys, xe, ye)
     if legend:
         ax.legend(handles=legend, loc="upper center", bbox_to_anchor=(0.5, -0.13 if view.y else -0.35),
@@ -137,12 +144,13 @@ def _codes(ax, ds, view, vals, xe, ye):
             for i in present if names[i] not in ("numerically_unresolved", "invalid_config")]
 
 
-def _numbers(fig, ax, shown, kind, level, title, xs, ys, xe, ye):
-    """A numeric map: log, linear, diverging about ``level``, or a fraction in [0, 1]; contour at ``level``."""
+def _numbers(fig, ax, shown, kind, level, quantity, xs, ys, xe, ye):
+    """A numeric map: log, linear, diverging about ``level``, or a fraction in [0, 1]; contour at
+    ``level``; the colour bar labelled with the ``quantity`` (a log one with :func:`.canvas.log_ticks`)."""
     finite = shown[np.isfinite(shown)]
+    norm = None
     if kind == "log":
         pos = finite[finite > 0]
-        norm = None
         if pos.size:
             lo, hi = float(pos.min()), float(pos.max())
             if level is not None:
@@ -164,7 +172,10 @@ def _numbers(fig, ax, shown, kind, level, title, xs, ys, xe, ye):
         m = ax.pcolormesh(xe, ye, np.ma.masked_invalid(shown), cmap="RdYlGn", vmin=0, vmax=1, edgecolors="face")
     else:
         m = ax.pcolormesh(xe, ye, np.ma.masked_invalid(shown), cmap="viridis", edgecolors="face")
-    fig.colorbar(m, ax=ax).set_label(title.split(" (")[0], fontsize=8)
+    cb = fig.colorbar(m, ax=ax)
+    cb.set_label(canvas.wrap(quantity, LABEL_WIDTH), fontsize=8)
+    if kind == "log" and norm is not None:
+        canvas.set_log_ticks(cb.ax.yaxis, norm.vmin, norm.vmax)
     return _contour(ax, xs, ys, shown, level, f"boundary ({level:g})" if level is not None else "")
 
 
@@ -204,8 +215,9 @@ def _marks(ax, sl, kind, xs, ys, xe, ye):
     return legend
 
 
-def _line(ds, view, sl, path, title, kind, level, write=None) -> str:
-    """One shown axis, a number: the value against the axis, with the same marks as a heatmap."""
+def _line(ds, view, sl, path, title, quantity, kind, level, write=None) -> str:
+    """One shown axis, a number: the value (its ``quantity`` on the y axis) against the axis, with
+    the same marks as a heatmap."""
     fig, ax = plt.subplots(figsize=(7.8, 4.2))
     xs, xe = canvas.set_axis(ax, "x", view.x, sl.xs)
     v, ok = sl.values[0], ~(sl.unresolved[0] | sl.invalid[0]) & np.isfinite(sl.values[0])
@@ -228,6 +240,9 @@ def _line(ds, view, sl, path, title, kind, level, write=None) -> str:
         legend.append(plt.Line2D([], [], color="k", lw=1, ls="--", label=f"boundary ({level:g})"))
     if kind == "log" and ok.any() and np.all(v[ok] > 0) and v[ok].max() > 10 * v[ok].min():
         ax.set_yscale("log")  # only over more than a decade (a narrower log axis gets unreadable labels)
+        lo, hi = ax.get_ylim()
+        canvas.set_log_ticks(ax.yaxis, lo, hi)
+    ax.set_ylabel(canvas.wrap(quantity, LABEL_WIDTH))
     ax.grid(alpha=0.3)
     ax.legend(handles=legend, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=min(3, len(legend)),
               fontsize=8, frameon=False)
