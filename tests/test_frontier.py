@@ -238,3 +238,57 @@ def test_runs_go_in_padded_chunks_of_one_lane_count(monkeypatch):
     code = np.round(10 * values + 100 * np.array([0.0, 0.15, 0.3])[cells]).astype(int)
     np.testing.assert_array_equal(status, np.where(code % 2 == 0, OK, ESC))
     np.testing.assert_array_equal(holds, code % 2 == 0)
+
+
+def test_outcome_segments_place_each_change_at_its_bracket():
+    """Where a cell's outcome holds along the searched parameter, from its scan and brackets: a change
+    between known points at the bracket's midpoint, an unresolved bracket the bisection stopped in
+    as an unresolved piece, a change to an unresolved or invalid point half-way (as heatmap cells)."""
+    from blfdsc_jax.study.frontier_plots import outcome_segments
+
+    v = np.arange(7.0)
+    outcome = [0, 1, 1, -1, 0, 1, -1]
+    status = [ESC, OK, OK, UNR, ESC, OK, INV]
+    lo, hi, res = [0.4, 2.0, 4.25, np.nan], [0.5, 4.0, 4.5, np.nan], [True, False, False, False]
+    assert outcome_segments(v, outcome, status, lo, hi, res) == [
+        (0.0, 0.45, "fails"), (0.45, 2.5, "holds"), (2.5, 3.5, "unresolved"), (3.5, 4.25, "fails"),
+        (4.25, 4.5, "unresolved"), (4.5, 5.5, "holds"), (5.5, 6.0, "invalid")]
+
+
+def test_a_window_is_drawn_with_every_crossing_and_the_side_where_it_holds(monkeypatch, tmp_path, capsys,
+                                                                           drawn_figures):
+    """Issue 23: a frontier whose cells cross twice (studies/robustness_frontier: a plant-mass window) was
+    drawn with its first crossing only, as a heatmap over an axis that changes nothing.  Every crossing
+    is marked, pointing to the side where the outcome holds, over the outcome itself (no JAX program:
+    the rollouts are a table, ok in a window of theta0 that depends on k_zeta only)."""
+    from blfdsc_jax.study import canvas
+
+    def window(flat, cfg, devices=None, progress=None):
+        th, kz = np.asarray(flat["theta0"]), np.asarray(flat["k_zeta"])
+        return {"status": np.where((th > 0.1 * kz) & (th < 0.9), OK, ESC).astype(np.int32)}, None
+
+    monkeypatch.setattr(F.R, "run_flat", window)
+    out = tmp_path / "w"
+    assert main(["frontier", "--along", "theta0=0:1.4", "--axis", "k_zeta=1:3:3", "--axis", "A_eta=10,50",
+                 "--horizon", "0.1", "--quiet", "--out", str(out)]) == 0
+    ds = bj.load_frontier(str(out))
+    assert (ds["n_crossings"].values == 2).all() and ds["resolved"].values[..., :2].all()
+    fig = drawn_figures[-1]
+    panels = [ax for ax in fig.axes if ax.get_visible()]
+    assert len(panels) == 2  # one per A_eta (the shorter axis), k_zeta across
+    mids = ds["frontier"].transpose("A_eta", "k_zeta", "crossing").values
+    for p, ax in enumerate(panels):
+        marks = {m: sorted((float(line.get_xdata()[0]), round(float(line.get_ydata()[0]), 9)) for line in ax.lines
+                           if line.get_marker() == m) for m in ("^", "v")}
+        # the lower crossing: ok holds above it (^); the upper one: below it (v); every cell, both
+        assert marks["^"] == [(k, round(float(mids[p, i, 0]), 9)) for i, k in enumerate((1.0, 2.0, 3.0))]
+        assert marks["v"] == [(k, round(float(mids[p, i, 1]), 9)) for i, k in enumerate((1.0, 2.0, 3.0))]
+        assert ax.get_ylim() == (0.0, 1.4) and ax.get_xlabel() == canvas.label("k_zeta")
+    assert panels[0].get_ylabel() == canvas.label("theta0")
+    assert [ax.get_title() for ax in panels] == [canvas.value_label("A_eta", a) for a in (10.0, 50.0)]
+    legend = [t.get_text() for t in fig.legends[0].get_texts()]
+    assert legend == ["'ok' holds", "'ok' fails", "crossing (its bracket): 'ok' holds above it",
+                      "crossing (its bracket): 'ok' holds below it"]
+    title = " ".join(fig.get_suptitle().split())
+    assert r"where 'ok' holds along the initial pitch $\theta(0)$, every crossing marked" in title
+    assert (out / "plots" / "frontier.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

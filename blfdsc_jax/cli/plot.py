@@ -22,7 +22,8 @@ def add_parser(sub):
     p = sub.add_parser("plot", help="redraw a heatmap from saved sweep results, or a frontier's picture (no simulation)")
     p.add_argument("results", metavar="RESULTS",
                    help="results.nc or the sweep's output directory; or frontier.nc or the frontier's output directory "
-                        "(its picture: a line over one other axis, a heatmap over two; no --x/--y/--metric/--at/--reduce)")
+                        "(its picture over one or two other axes: where the outcome holds, every crossing marked; "
+                        "no --x/--y/--metric/--at/--reduce)")
     p.add_argument("--x", default=None, metavar="AXIS", help="study axis on the horizontal axis (required for results)")
     p.add_argument("--y", default=None, metavar="AXIS",
                    help="study axis on the vertical axis (leave out: a line, or a strip for booleans and status, "
@@ -83,7 +84,7 @@ def _frontier(args, ds, path) -> int:
     n_axes = len(ds["n_crossings"].dims)
     if not 1 <= n_axes <= 2:
         raise UsageError(f"RESULTS: the frontier {path!r} has {n_axes} axes besides {ds.attrs.get('along')}; "
-                         "plot draws a frontier over one axis (a line) or two (a heatmap)")
+                         "plot draws a frontier over one axis or two (a panel per value of the shorter)")
     out = args.out or os.path.join(os.path.dirname(path), "plots", f"frontier_{ds.attrs['along']}.png")
 
     def draw(out):

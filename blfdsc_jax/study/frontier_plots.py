@@ -1,12 +1,17 @@
-"""Pictures of a frontier (:mod:`.frontier`): a line over one other axis, a heatmap over two.
+"""Pictures of a frontier (:mod:`.frontier`): where the outcome holds along the searched parameter.
 
-The first crossing of every cell is drawn, its bracket [lo, hi] as an error bar (line) or the
-bracket's midpoint in the cell (heatmap); an unresolved bracket is hatched or dotted, never drawn
-as a boundary; a cell whose outcome never changes in the range is grey.
+The searched parameter is the vertical axis; every cell of the other axis is a column coloured by
+the outcome along it (holds, fails, numerically unresolved, invalid: :func:`outcome_segments`),
+and every crossing of the cell, not only the first, is marked at its bracket (a triangle pointing
+to the side where the outcome holds); an unresolved bracket is hatched and dotted, never drawn as a
+boundary.  Over two other axes, one panel per value of the axis with fewer values (the other
+across).  A window (the outcome holding between two crossings, e.g. a plant-mass window) shows as
+a band.
 """
 
 from __future__ import annotations
 
+import math
 import os
 
 import matplotlib
@@ -16,10 +21,17 @@ import matplotlib.patches as mpatches  # noqa: E402
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from ..sim.config import STATUS  # noqa: E402
 from . import canvas  # noqa: E402
 
-UNRESOLVED = dict(facecolor="white", edgecolor="#555555", hatch="xxx")
-NO_CHANGE = dict(facecolor="#bdbdbd")
+HOLDS, FAILS, UNRESOLVED, INVALID = "holds", "fails", "unresolved", "invalid"
+STYLES = {HOLDS: dict(facecolor="#1a9850", edgecolor="none"), FAILS: dict(facecolor="#d7301f", edgecolor="none"),
+          UNRESOLVED: dict(facecolor="white", edgecolor="#555555", hatch="xxx"),
+          INVALID: dict(facecolor="#bdbdbd", edgecolor="none")}
+"""How each class of :func:`outcome_segments` is drawn (the colours of a boolean heatmap)."""
+HOLDS_ABOVE = dict(marker="^", ms=7, mfc="white", mec="k", color="k", ls="none")
+HOLDS_BELOW = dict(marker="v", ms=7, mfc="white", mec="k", color="k", ls="none")
+PANEL_COLUMNS = 3
 
 
 def frontier_plots(ds, out_dir: str, write=None) -> list[str]:
@@ -34,49 +46,114 @@ def drawable(ds) -> bool:
     return 1 <= len(ds["n_crossings"].dims) <= 2
 
 
+def outcome_segments(values, outcome, status, lo, hi, resolved) -> list[tuple[float, float, str]]:
+    """Where one cell's outcome holds along the searched parameter, as (start, stop, class) pieces
+    covering the scan's range: ``holds``, ``fails``, ``unresolved`` or ``invalid``.
+
+    ``values``, ``outcome`` (1 holds, 0 fails, -1 unresolved or invalid) and ``status`` are the scan's;
+    ``lo``, ``hi``, ``resolved`` the cell's brackets (NaN where none).  Between two scan points of one
+    class the class holds (what the scan resolves); a change between them is drawn at the bracket
+    the bisection narrowed it to (an unresolved bracket there is an unresolved piece); a change with
+    no bracket (to an unresolved or invalid point) half-way between the two points, as a heatmap
+    draws its cells.
+    """
+    values = np.asarray(values, float)
+    cls = [HOLDS if o == 1 else FAILS if o == 0 else INVALID if s == STATUS.index("invalid_config") else UNRESOLVED
+           for o, s in zip(np.asarray(outcome), np.asarray(status))]
+    brackets = [(a, b, bool(r)) for a, b, r in zip(np.asarray(lo, float), np.asarray(hi, float), np.asarray(resolved))
+                if np.isfinite(a) and np.isfinite(b)]
+    pieces = []
+    for i in range(len(values) - 1):
+        a, b, ca, cb = values[i], values[i + 1], cls[i], cls[i + 1]
+        if ca == cb:
+            pieces.append((a, b, ca))
+            continue
+        slack = 1e-9 * max(1.0, abs(a), abs(b))  # bisection ends are scan values or midpoints of them
+        inner = [(x, y, r) for x, y, r in brackets if x >= a - slack and y <= b + slack]
+        if inner and inner[0][2]:
+            mid = 0.5 * (inner[0][0] + inner[0][1])
+            pieces += [(a, mid, ca), (mid, b, cb)]
+        elif inner:  # the bisection met an unresolved run inside the bracket and stopped there
+            pieces += [(a, inner[0][0], ca), (inner[0][0], inner[0][1], UNRESOLVED), (inner[0][1], b, cb)]
+        else:
+            pieces += [(a, 0.5 * (a + b), ca), (0.5 * (a + b), b, cb)]
+    if len(values) == 1:
+        pieces.append((values[0], values[0], cls[0]))
+    merged = []
+    for a, b, c in pieces:
+        if merged and merged[-1][2] == c:
+            merged[-1] = (merged[-1][0], b, c)
+        elif b > a or not merged:
+            merged.append((a, b, c))
+    return merged
+
+
 def frontier_plot(ds, path: str, write=None) -> str | None:
     """The frontier's picture at ``path`` (PNG, PDF or SVG by its extension); None, drawing
     nothing, for a frontier over zero or more than two other axes."""
-    along = ds.attrs["along"]
-    dims = list(ds["n_crossings"].dims)
     if not drawable(ds):
         return None
-    first = ds.isel(crossing=0)
-    title = f"{ds.attrs.get('title', '')}: where '{ds.attrs['outcome']}' changes along {along} (first crossing)"
-    get = lambda k: np.asarray(first[k].transpose(*dims).values)  # noqa: E731
-    mid, lo, hi, res = get("frontier").astype(float), get("frontier_lo").astype(float), \
-        get("frontier_hi").astype(float), get("resolved").astype(bool)
-    fig, ax = plt.subplots(figsize=(7.8, 5.0 if len(dims) == 1 else 5.6))
-    if len(dims) == 1:
-        xs = np.asarray(ds[dims[0]].values, float)
-        ok = res & np.isfinite(mid)
-        ax.errorbar(xs[ok], mid[ok], yerr=[mid[ok] - lo[ok], hi[ok] - mid[ok]], fmt="o-", ms=4, capsize=3,
-                    label="frontier (its bracket)")
-        bad = ~res & np.isfinite(lo)
-        if bad.any():
-            ax.vlines(xs[bad], lo[bad], hi[bad], colors="grey", linestyles=":", lw=3,
-                      label="unresolved bracket (not a boundary)")
-        none = ~np.isfinite(lo)
-        if none.any():
-            span = np.asarray(ds[f"scan_{along}"].values, float)
-            ax.plot(xs[none], np.full(none.sum(), span.mean()), "x", color="k",
-                    label=f"no change for {along} in [{span[0]:g}, {span[-1]:g}]")
-        canvas.set_axis(ax, "x", dims[0], xs)
-        ax.set_ylabel(canvas.label(along))
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=8)
-    else:
-        ys, xs = (np.asarray(ds[d].values, float) for d in dims)
-        xp, xe = canvas.set_axis(ax, "x", dims[1], xs)
-        yp, ye = canvas.set_axis(ax, "y", dims[0], ys)
-        m = ax.pcolormesh(xe, ye, np.ma.masked_where(~res, mid), cmap="viridis")
-        fig.colorbar(m, ax=ax).set_label(canvas.label(along))
-        canvas.mark_cells(ax, ~res & np.isfinite(lo), xe, ye, **UNRESOLVED)
-        canvas.mark_cells(ax, ~np.isfinite(lo), xe, ye, **NO_CHANGE)
-        for j, i in zip(*np.nonzero(res)):
-            ax.text(xp[i], yp[j], f"{mid[j, i]:.4g}", ha="center", va="center", fontsize=7,
-                    bbox=dict(facecolor="white", alpha=0.7, lw=0, pad=1))
-        ax.legend(handles=[mpatches.Patch(label="unresolved bracket (not a boundary)", **UNRESOLVED),
-                           mpatches.Patch(label="no change in the range", **NO_CHANGE)],
-                  loc="upper center", bbox_to_anchor=(0.5, -0.13), ncol=2, fontsize=8, frameon=False)
-    return canvas.save(fig, ax, ds, path, title, write)
+    along, outcome = ds.attrs["along"], ds.attrs["outcome"]
+    dims = list(ds["n_crossings"].dims)
+    x = max(dims[::-1], key=lambda d: ds.sizes[d])  # the longer axis across (ties: the last)
+    panel = next((d for d in dims if d != x), None)
+    panels = [None] if panel is None else list(range(ds.sizes[panel]))
+    ncols = min(len(panels), PANEL_COLUMNS)
+    nrows = math.ceil(len(panels) / ncols)
+    fig, axes = plt.subplots(nrows, ncols, figsize=(7.8 if ncols == 1 else 4.2 * ncols, 4.6 * nrows),
+                             squeeze=False, sharey=True, layout="constrained")
+    present = set()
+    for k, p in enumerate(panels):
+        ax = axes.flat[k]
+        sub = ds if p is None else ds.isel({panel: p})
+        present |= _panel(ax, sub, x, along)
+        if p is not None:
+            ax.set_title(canvas.value_label(panel, float(ds[panel].values[p])), fontsize=9)
+        if k % ncols:
+            ax.set_ylabel("")
+    for ax in axes.flat[len(panels):]:
+        ax.set_visible(False)
+    legend = [mpatches.Patch(label=_CLASS_TEXT[c].format(outcome=outcome), **STYLES[c])
+              for c in (HOLDS, FAILS, UNRESOLVED, INVALID) if c in present]
+    legend += [plt.Line2D([], [], label=f"crossing (its bracket): '{outcome}' holds above it", **HOLDS_ABOVE)] \
+        if "above" in present else []
+    legend += [plt.Line2D([], [], label=f"crossing (its bracket): '{outcome}' holds below it", **HOLDS_BELOW)] \
+        if "below" in present else []
+    legend += [plt.Line2D([], [], color="k", ls=":", lw=1.5, label="unresolved bracket (not a boundary)")] \
+        if "open" in present else []
+    fig.legend(handles=legend, loc="outside lower center", ncol=2, fontsize=8, frameon=False)
+    title = (f"{ds.attrs.get('title', '')}: where '{outcome}' holds along the {canvas.words(along)}, every crossing "
+             "marked" + ("" if panel is None else f"; one panel per {canvas.words(panel)}"))
+    return canvas.save(fig, axes.flat[0] if panel is None else None, ds, path, title, write)
+
+
+_CLASS_TEXT = {HOLDS: "'{outcome}' holds", FAILS: "'{outcome}' fails",
+               UNRESOLVED: "numerically unresolved (not known)", INVALID: "invalid configuration (bounds the search)"}
+
+
+def _panel(ax, ds, x, along) -> set:
+    """One panel: a column per cell of axis ``x`` (``ds`` holds no other), coloured by
+    :func:`outcome_segments`, every crossing marked; returns what it drew (for the legend)."""
+    xs = np.asarray(ds[x].values, float)
+    xp, xe = canvas.set_axis(ax, "x", x, xs)
+    scan = np.asarray(ds[f"scan_{along}"].values, float)
+    get = lambda k: np.asarray(ds[k].transpose(x, ...).values)  # noqa: E731
+    outcome, status = get("scan_outcome"), get("scan_status")
+    lo, hi, res, below = get("frontier_lo"), get("frontier_hi"), get("resolved").astype(bool), get("outcome_below")
+    drawn = set()
+    for i in range(len(xs)):
+        for a, b, c in outcome_segments(scan, outcome[i], status[i], lo[i], hi[i], res[i]):
+            ax.add_patch(mpatches.Rectangle((xe[i], a), xe[i + 1] - xe[i], b - a, lw=0, **STYLES[c]))
+            drawn.add(c)
+        for k in np.nonzero(np.isfinite(lo[i]))[0]:
+            if res[i, k]:
+                mid = 0.5 * (lo[i, k] + hi[i, k])
+                style = HOLDS_ABOVE if below[i, k] == 0 else HOLDS_BELOW
+                ax.errorbar([xp[i]], [mid], yerr=[[mid - lo[i, k]], [hi[i, k] - mid]], capsize=3, **style)
+                drawn.add("above" if below[i, k] == 0 else "below")
+            else:
+                ax.vlines(xp[i], lo[i, k], hi[i, k], colors="k", linestyles=":", lw=1.5)
+                drawn.add("open")
+    ax.set_ylim(scan[0], scan[-1])
+    ax.set_ylabel(canvas.label(along))
+    return drawn
