@@ -107,6 +107,23 @@ def _title(fig):
     return " ".join(fig.axes[0].get_title().split())  # long titles are wrapped
 
 
+def _balanced_lines(title):
+    """Whether each line of a wrapped title keeps its parentheses together."""
+    return [line.count("(") == line.count(")") for line in title.splitlines()]
+
+
+def test_the_figures_say_how_the_run_was_integrated():
+    """Issue 23: Figs. 2-3 lacked horizon, scheme, step and dtype (the stiff scheme: its tolerances)."""
+    from blfdsc_jax.sim.config import make_config
+    from blfdsc_jax.study.figures import run_settings
+
+    assert run_settings(make_config(horizon=0.05, dt=2.5e-5)) == "horizon 0.05 s, RK4 dt 2.5e-05 s, float64"
+    assert run_settings(make_config(horizon=2, dt="auto", dtype="float32")).startswith("horizon 2 s, RK4 dt auto <= ")
+    stiff = run_settings(make_config(horizon=10, scheme="stiff", dt="auto", rtol=1e-6))
+    assert stiff.startswith("horizon 10 s, rodas5p, adaptive steps <= ") and "rtol 1e-06" in stiff
+    assert stiff.endswith(", float64")
+
+
 def _vertical_lines(ax):
     return [float(line.get_xdata()[0]) for line in ax.get_lines()
             if len(line.get_xdata()) == 2 and line.get_xdata()[0] == line.get_xdata()[1]]
@@ -132,7 +149,8 @@ def test_first_event_ends_the_summary_and_is_marked_in_the_figures(capsys, tmp_p
         for ax in fig.axes:
             assert _vertical_lines(ax) == [t_esc], name
             assert ax.get_xlim() == (0.0, 0.05), name  # the time axis spans the horizon
-        assert _title(fig).endswith("(preset paper with theta0 = 0, reference involute_printed)"), name
+        assert _title(fig).endswith("preset paper with theta0 = 0, reference involute_printed; horizon 0.05 s, "
+                                    "RK4 dt 2.5e-05 s, float64"), name
         texts = [t.get_text() for ax in fig.axes for t in ax.texts]
         assert f"filter (11) escaped, t = {t_esc:.4g} s" in texts, name
     legend = [t.get_text() for t in saved["fig2a_position.png"].axes[0].get_legend().get_texts()]
@@ -145,7 +163,10 @@ def test_run_without_event_has_no_marks_and_titles_with_overrides(capsys, tmp_pa
     assert code == 0
     assert calls[0]["event"] is None
     for name, fig in saved.items():
-        assert _title(fig).endswith("(preset paper with K_eta = (15, 20, 25), reference involute)"), name
+        # issue 23: titled with what was run, the settings too (horizon, scheme, step, dtype)
+        assert _title(fig).endswith("preset paper with K_eta = (15, 20, 25), reference involute; horizon 0.05 s, "
+                                    "RK4 dt 2.5e-05 s, float64"), name
+        assert all(_balanced_lines(fig.axes[0].get_title())), name
         if name != "fig2a_position.png":
             assert all(_vertical_lines(ax) == [] for ax in fig.axes), name
 

@@ -3,6 +3,8 @@
 A run that ends at an event (filter (11) escaped, barrier (27) breached, non-finite state) is
 recorded up to the event and NaN after: the time axes still span the horizon, and the event is
 marked where it happened (a labelled vertical line; the position there on Fig. 2a).
+Every figure is titled with what was run: the caller's words (preset, overrides, reference) and
+the run's own settings (:func:`run_settings`: horizon, scheme, step or tolerances, dtype).
 Only plotting modules import matplotlib (Agg backend, PNG files).
 """
 
@@ -10,13 +12,14 @@ from __future__ import annotations
 
 import math
 import os
-import textwrap
 
 import matplotlib
 import numpy as np
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
+
+from .canvas import wrap  # noqa: E402
 
 ANGLE_LABELS = (r"roll $\phi$", r"pitch $\theta$", r"yaw $\psi$")
 ANGLE_SYMBOLS = (r"\phi", r"\theta", r"\psi")
@@ -30,6 +33,13 @@ def save_png(fig, path, dpi=130):
     plt.close(fig)
     os.replace(tmp, path)
     return path
+
+
+def run_settings(cfg) -> str:
+    """``horizon 10 s, RK4 dt 2.5e-05 s, float64``: how a run was integrated, from its config
+    (the stiff scheme: its step or tolerances and its sampling)."""
+    step = cfg.dt_text if cfg.stiff else f"RK4 {cfg.dt_text}"
+    return f"horizon {cfg.horizon:g} s, {step}, {cfg.dtype}"
 
 
 def _min_span(ax, span):
@@ -87,19 +97,21 @@ def _last_sample(t, x):
 def simulation_figures(res, signals, out_dir: str, title: str = "", event=None) -> list[str]:
     """Write fig2a_position.png, fig2b_attitude.png, fig3a_filter.png, fig3b_filter_error.png.
 
-    ``title`` says what was run (appended to every figure's title); ``event`` is the run's first
-    event as ``(text, time)``, marked on every figure (None: the run reached the horizon).
+    ``title`` says what was run (preset, overrides, reference); every figure's title says it on a
+    line of its own, with the run's :func:`run_settings`.  ``event`` is the run's first event as
+    ``(text, time)``, marked on every figure (None: the run reached the horizon).
     """
     os.makedirs(out_dir, exist_ok=True)
     t = res.t
     x = res.trajectory
     zd, etad, eta_tilde = signals["zeta_d"], signals["eta_d"], signals["eta_tilde"]
-    horizon = getattr(getattr(res, "config", None), "horizon", None)
+    cfg = getattr(res, "config", None)
+    horizon = getattr(cfg, "horizon", None)
     paths = []
-    sub = f" ({title})" if title else ""
+    what = "; ".join(([title] if title else []) + ([run_settings(cfg)] if cfg is not None else []))
 
     def heading(text):
-        return textwrap.fill(text + sub, 80)
+        return wrap(text + (f"\n{what}" if what else ""), 80)
 
     # Fig. 2a: 3-D position tracking
     fig = plt.figure(figsize=(7.5, 6))
