@@ -161,3 +161,58 @@ def test_cli_refuses_more_cpu_devices_than_cores(tmp_path):
     assert proc.stderr.strip() == (f"blfdsc: error: devices: {n} requested, but this process may run on {n - 1} CPU "
                                    f"core(s), one host device each: use --devices {n - 1} or auto")
     assert not (tmp_path / "o").exists()
+
+
+def _fresh(code, **env):
+    """Run ``code`` in a fresh interpreter without the session's device flags (XLA_FLAGS unset,
+    as a user's Python is), with ``env`` added; its stdout and stderr."""
+    import os
+    import subprocess
+    import sys
+
+    e = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", D.ENV)}
+    e.update(env)
+    r = subprocess.run([sys.executable, "-c", code], env=e, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    return r.stdout, r.stderr
+
+
+def test_importing_the_package_claims_one_cpu_device_per_core():
+    """``import blfdsc_jax`` before JAX runs gives bj.rollout every core (one host device each);
+    BLFDSC_CPU_DEVICES=1 keeps JAX's one device, ``off`` leaves JAX's settings alone, and a count
+    the user chose through XLA_FLAGS is kept."""
+    show = "import blfdsc_jax as bj, jax; print(bj.CPU_DEVICES, jax.local_device_count('cpu'))"
+    cores = D.cpu_cores()
+    assert _fresh(show)[0].split() == [str(cores), str(cores)]
+    assert _fresh(show, BLFDSC_CPU_DEVICES="1")[0].split() == ["1", "1"]
+    assert _fresh(show, BLFDSC_CPU_DEVICES="off")[0].split() == ["None", "1"]
+    assert _fresh(show, XLA_FLAGS="--xla_force_host_platform_device_count=3")[0].split() == ["None", "3"]
+    out, err = _fresh(show, BLFDSC_CPU_DEVICES="many")
+    assert out.split() == ["None", "1"] and "BLFDSC_CPU_DEVICES='many'" in err
+
+
+def test_a_late_import_warns_once_how_to_get_the_cores():
+    """JAX already running when the package is imported: its devices are fixed, and the first
+    rollout on fewer devices than cores warns once, in one line, saying what to do."""
+    code = ("import warnings, jax, jax.numpy as jnp; jnp.ones(1)\n"
+            "import blfdsc_jax as bj\n"
+            "from blfdsc_jax.sim import devices as D\n"
+            "with warnings.catch_warnings(record=True) as w:\n"
+            "    warnings.simplefilter('always')\n"
+            "    D.warn_if_cores_idle(D.lane_devices()); D.warn_if_cores_idle(D.lane_devices())\n"
+            "print(len(w)); print(w[0].message if w else '')")
+    out = _fresh(code)[0].splitlines()
+    if D.cpu_cores() == 1:  # nothing is idle on one core
+        assert out[0] == "0"
+    else:
+        assert out[0] == "1" and "import blfdsc_jax" in out[1] and "BLFDSC_CPU_DEVICES=1" in out[1]
+
+
+def test_rollout_checks_for_idle_cores(monkeypatch):
+    """bj.rollout without ``devices`` asks whether cores sit idle (the check above); with an explicit
+    device choice it does not (the user chose)."""
+    seen = []
+    monkeypatch.setattr("blfdsc_jax.sim.rollout.warn_if_cores_idle", lambda devs: seen.append(len(devs)))
+    bj.rollout({"k_zeta": [4.0]}, horizon=0.002, scheme="stiff")
+    bj.rollout({"k_zeta": [4.0]}, horizon=0.002, scheme="stiff", devices=1)
+    assert seen == [2]

@@ -4,8 +4,11 @@ A rollout's lanes are independent, so the batch is split evenly over the local d
 default backend (:func:`lane_devices`), one ``shard_map`` shard each (:mod:`blfdsc_jax.sim.schemes`).
 On a GPU machine that is every local GPU.  On a CPU, XLA runs one computation on one core, so a
 2-core machine is used fully only as two *host devices*: :func:`use_cpu_devices` asks for them
-(``jax_num_cpu_devices``) and must run before JAX executes anything; the ``blfdsc`` CLI calls it
-with ``"auto"`` (one device per core this process may run on).
+(``jax_num_cpu_devices``) and must run before JAX executes anything.  ``import blfdsc_jax`` does
+that itself (:func:`claim_cores`: one device per core this process may run on, unless
+``BLFDSC_CPU_DEVICES`` says otherwise), so ``bj.rollout`` and ``bj.run_study`` use the whole
+machine by default; where JAX was already running when the package was imported, the first rollout
+warns once (:func:`warn_if_cores_idle`) and says how to get the cores.
 
 Across several hosts, start every process with ``jax.distributed.initialize()``; each process then
 runs its own share of a sweep's chunks on its own local devices (README, "Scaling out").
@@ -62,6 +65,66 @@ def use_cpu_devices(n="auto") -> int:
         raise ParameterError(f"devices: JAX already runs on {have} CPU device(s), cannot switch to {n}; "
                              "call use_cpu_devices before any JAX computation") from e
     return n
+
+
+ENV = "BLFDSC_CPU_DEVICES"
+"""Host devices ``import blfdsc_jax`` asks JAX for: ``auto`` (the default: one per core), a count
+(``1`` keeps JAX's single CPU device, the opt-out), or ``off`` (leave JAX's settings alone)."""
+_claim = {"late": False, "warned": False}
+
+
+def claim_cores() -> int | None:
+    """At ``import blfdsc_jax``: one host device per core (:func:`use_cpu_devices`), as the CLI does,
+    unless :data:`ENV` says otherwise, or the device count was already chosen (``XLA_FLAGS``'
+    ``--xla_force_host_platform_device_count``, or ``jax_num_cpu_devices`` set by the caller): then
+    nothing changes.  Returns the count asked for, None where nothing was asked.  If JAX is already
+    running (it fixed its devices before this import), nothing can change: the first rollout on
+    fewer devices than cores then warns (:func:`warn_if_cores_idle`)."""
+    want = os.environ.get(ENV, "auto").strip().lower() or "auto"
+    if want == "off" or "xla_force_host_platform_device_count" in os.environ.get("XLA_FLAGS", ""):
+        return None
+    if jax.config.jax_num_cpu_devices != -1:  # the caller chose already
+        return None
+    if want == "auto":
+        n = cpu_cores()
+    else:
+        try:
+            n = int(want)
+        except ValueError:
+            n = 0
+        if n < 1:
+            import warnings
+
+            warnings.warn(f"blfdsc_jax: {ENV}={want!r} is not 'auto', 'off' or a positive integer; "
+                          "leaving JAX's CPU devices as they are", stacklevel=3)
+            return None
+    if n == 1:
+        return 1  # JAX's own default: nothing to ask
+    try:
+        jax.config.update("jax_num_cpu_devices", n)
+    except RuntimeError:  # JAX is running already: its devices are fixed
+        _claim["late"] = True
+        return None
+    if n > 1 and "OPENBLAS_NUM_THREADS" not in os.environ and "scipy.linalg" not in sys.modules:
+        os.environ["OPENBLAS_NUM_THREADS"] = "1"  # as use_cpu_devices: each device is one core already
+    return n
+
+
+def warn_if_cores_idle(devs) -> None:
+    """Once per process: a warning when lanes run on fewer CPU devices than cores because JAX was
+    running before ``import blfdsc_jax`` (:func:`claim_cores` could not ask for the cores)."""
+    if not _claim["late"] or _claim["warned"] or not devs or devs[0].platform != "cpu":
+        return
+    cores = cpu_cores()
+    if len(devs) >= cores:
+        return
+    import warnings
+
+    _claim["warned"] = True
+    warnings.warn(f"blfdsc_jax: lanes run on {len(devs)} CPU device(s) of {cores} cores: JAX was already running "
+                  "when blfdsc_jax was imported; import blfdsc_jax (or call blfdsc_jax.use_cpu_devices()) before "
+                  f"any JAX computation to use every core, or set {ENV}=1 to keep one device quietly",
+                  stacklevel=4)  # the caller of bj.rollout
 
 
 def lane_devices(n=None) -> tuple:

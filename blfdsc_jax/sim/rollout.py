@@ -24,7 +24,7 @@ from ..model.references import Reference, get_reference
 from . import certificate, fixed, metrics, rk4, stiff
 from .carry import field, initial
 from .config import DEFAULT_CHECK_EVERY, DEFAULT_HORIZON, STATUS, SimConfig, make_config
-from .devices import lane_devices, lane_sharding, split_plan
+from .devices import lane_devices, lane_sharding, split_plan, warn_if_cores_idle
 from .schemes import compiled
 
 
@@ -80,6 +80,8 @@ def run_flat(flat: Mapping[str, np.ndarray], cfg: SimConfig, progress: Callable 
     import time as _time
 
     devs = lane_devices(devices)
+    if devices is None:
+        warn_if_cores_idle(devs)
     n_lanes = len(next(iter(flat.values())))
     used, per = split_plan(n_lanes, len(devs))
     devs = devs[:used]
