@@ -126,14 +126,29 @@ def test_observation_bench_times_its_three_evaluations():
     """`python benchmarks/observation_bench.py` (README cites it for the sampling's floor) runs as a
     script and prints a positive time per lane for each evaluation; bad sizes are refused."""
     script = os.path.join(REPO, "benchmarks", "observation_bench.py")
-    cp = subprocess.run([sys.executable, script, "--lanes", "8", "--repeat", "1"], capture_output=True, text=True,
-                        timeout=300, cwd=REPO)
+    cp = subprocess.run([sys.executable, script, "--lanes", "8", "--repeat", "1", "--parts",
+                         "observation,vector_field,reference"], capture_output=True, text=True, timeout=300, cwd=REPO)
     assert cp.returncode == 0, cp.stderr[-2000:]
     for name in ("observation", "vector_field", "reference"):
         (line,) = [ln for ln in cp.stdout.splitlines() if ln.split()[:1] == [name]]
         assert float(line.split()[1]) > 0, line
     cp = subprocess.run([sys.executable, script, "--lanes", "0"], capture_output=True, text=True, timeout=120, cwd=REPO)
     assert cp.returncode == 2 and "--lanes" in cp.stderr
+    cp = subprocess.run([sys.executable, script, "--parts", "jacobian"], capture_output=True, text=True, timeout=120,
+                        cwd=REPO)
+    assert cp.returncode == 2 and "--parts" in cp.stderr
+
+
+@pytest.mark.slow  # the step's programs (a whole Rodas5P step compiles for ~20 s)
+def test_observation_bench_times_the_parts_of_a_stiff_step():
+    """Every part of ``observation_bench.py``, the stiff step's included, prints a positive time."""
+    script = os.path.join(REPO, "benchmarks", "observation_bench.py")
+    cp = subprocess.run([sys.executable, script, "--lanes", "8", "--repeat", "1"], capture_output=True, text=True,
+                        timeout=600, cwd=REPO)
+    assert cp.returncode == 0, cp.stderr[-2000:]
+    for name in ("rates", "derivatives", "factor+solve", "rodas5p step"):
+        (line,) = [ln for ln in cp.stdout.splitlines() if ln.strip().startswith(name + " ")]
+        assert float(line.split()[-4]) > 0, line  # "NAME  T ns per lane"
 
 
 @pytest.mark.slow  # three programs of 2x2 lanes of their own
