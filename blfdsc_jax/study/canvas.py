@@ -272,12 +272,21 @@ def runs(mask) -> list[tuple[int, int]]:
 
 
 def mark_cells(ax, mask, xe, ye, **style):
-    """Cover every cell [j, i] of ``mask`` (edges ``xe``, ``ye``): one rectangle per run of
-    neighbouring cells in a row, not one per cell (a 4,096-cell strip drew 4,096 patches per
-    figure: most of a large 1-D sweep's time went into its heatmaps, measured)."""
+    """Cover every cell [j, i] of ``mask`` (edges ``xe``, ``ye``) with one patch: a compound path
+    of one rectangle per run of neighbouring cells in a row.  One patch, not one per cell or run:
+    each hatched patch is rendered on its own (a 4,096-cell strip drew 4,096 patches per figure,
+    and a 512-cell sweep's dotted unlocated cells ~100 hatched runs per figure: most of the
+    heatmaps' time, measured), while a compound path is hatched in one pass."""
+    from matplotlib.path import Path
+
+    verts, codes = [], []
     for j, row in enumerate(np.asarray(mask, bool)):
         for a, b in runs(row):
-            ax.add_patch(mpatches.Rectangle((xe[a], ye[j]), xe[b] - xe[a], ye[j + 1] - ye[j], lw=0, **style))
+            x0, x1, y0, y1 = xe[a], xe[b], ye[j], ye[j + 1]
+            verts += [(x0, y0), (x1, y0), (x1, y1), (x0, y1), (x0, y0)]
+            codes += [Path.MOVETO, Path.LINETO, Path.LINETO, Path.LINETO, Path.CLOSEPOLY]
+    if verts:
+        ax.add_patch(mpatches.PathPatch(Path(verts, codes), lw=0, **style))
 
 
 def footer(ds) -> str:
