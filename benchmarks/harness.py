@@ -231,7 +231,8 @@ def versions():
     import importlib.metadata as md
 
     out = {"python": sys.version.split()[0]}
-    for pkg in ("blfdsc_jax", "jax", "jaxlib", "numpy", "scipy", "diffrax", "equinox", "matplotlib"):
+    for pkg in ("blfdsc_jax", "jax", "jaxlib", "numpy", "scipy", "diffrax", "equinox", "numba", "numbalsoda",
+                "matplotlib"):
         try:
             out[pkg] = md.version(pkg)
         except md.PackageNotFoundError:

@@ -19,7 +19,9 @@ def make_plan(quick):
             "np_check_steps": 400,
             "ceiling": [("float64", 256, 200), ("float32", 256, 200)], "ceiling_1core": None,
             "dfx_rk4_B": 64, "dfx_rk4_steps": 200, "tsit5_B": [8], "tsit5_max_steps": 100_000,
-            "tol_ladder": {"LSODA": [1e-6, 1e-10], "Radau": [1e-6, 1e-8], "Tsit5": [1e-4, 1e-8]},
+            "tol_ladder": {"LSODA": [1e-6, 1e-10], "Radau": [1e-6, 1e-8], "Tsit5": [1e-4, 1e-8],
+                           "numbalsoda": [1e-6, 1e-10]},
+            "nbl_check_horizon": 1.0, "nbl_reps": 1, "nbl_rhs_evals": 20_000,
             "bare_runs": [(8, 400)], "breakdown_B": 8, "breakdown_evals": 50, "one_check": False,
             "plateau": [8], "compare_B": 8,
             "modes": [("fixed", 1, 8, 0.01), ("fixed", 2, 8, 0.01), ("auto", 2, 8, 0.05)],
@@ -35,7 +37,11 @@ def make_plan(quick):
         "ceiling": [("float64", 8192, 1000), ("float32", 8192, 1000)], "ceiling_1core": ("float64", 8192, 500),
         "dfx_rk4_B": 8192, "dfx_rk4_steps": 400, "tsit5_B": [1, 16], "tsit5_max_steps": 1_000_000,
         "tol_ladder": {"LSODA": [1e-6, 1e-8, 1e-10, 1e-12, 1e-13], "Radau": [1e-6, 1e-8, 1e-10],
-                       "Tsit5": [1e-4, 1e-6, 1e-8, 1e-10]},
+                       "Tsit5": [1e-4, 1e-6, 1e-8, 1e-10],
+                       # a decade apart: a solve costs milliseconds, and the tiers fall between decades
+                       "numbalsoda": [1e-5, 1e-6, 1e-7, 1e-8, 1e-9, 1e-10, 1e-11, 1e-12, 1e-13]},
+        # the numbalsoda peer's self-check runs the paper case over the full horizon
+        "nbl_check_horizon": T_FULL, "nbl_reps": 3, "nbl_rhs_evals": 200_000,
         "bare_runs": [(1, 20000), (2048, 2000), (8192, 1000)], "breakdown_B": 2048, "breakdown_evals": 200,
         "plateau": [2048, 8192, 65536], "compare_B": 8192,
         # fixed-step rows run 1 s and are projected to 10 s (constant cost per step); dt = auto runs the

@@ -137,6 +137,16 @@ def build_report(R):
         L.append("| " + " | ".join([row["method"], str(row["batch"]), row["setting"], fmt(row.get("err")),
                                      row["throughput"], fmt(row.get("rollouts_per_s")), fmt(row.get("x_same"), ".2f"),
                                      fmt(row.get("x_peak"), ".2f"), row.get("note", "")]) + " |")
+    nb = R["peers"].get("numbalsoda") or {}
+    if "self_check" in nb:
+        c = nb["self_check"]
+        L.append(f"\n- numbalsoda peer (numba {nb['versions']['numba']}, numbalsoda {nb['versions']['numbalsoda']}; "
+                 f"compile {nb['compile_s']:.1f} s): checked against tests/reference_impl.py before timing: RHS at "
+                 f"{c['rhs_states']} random states max rel. diff {fmt(c['rhs_max_rel_diff'], '.2g')} (≤ {c['rhs_tol']:g}); "
+                 f"paper case over {c['horizon']:g} s at rtol = atol = {c['solver_tol']:g}, final state max rel. diff "
+                 f"{fmt(c['final_max_rel_diff'], '.2g')} (≤ {c['final_tol']:g}), |Δζ| = {fmt(c['final_dzeta_m'], '.2g')} m. "
+                 f"Its numba RHS alone: {nb['rhs']['ns_per_eval']:.0f} ns per evaluation (one lane, one core). "
+                 "Tiers: the loosest tolerance whose err ≤ 1e-6 m, ≤ 1e-9 m (issue 24) and ≤ the float64 target.")
     for line in R.get("skipped", []):
         L.append(f"\n- {line}")
     L.append("")

@@ -5,6 +5,8 @@ One command (either form)::
     python benchmarks/run.py [--quick] [--out DIR] [--cores 0,1] [--no-peers]
     python -m benchmarks     [--quick] [--out DIR] [--cores 0,1] [--no-peers]
 
+(``--no-peers`` skips the NumPy, scipy, numbalsoda and diffrax peers.)
+
 ``--quick`` is a smoke-sized run (tiny horizons, two batch sizes; about 1.5 min; numbers are not
 meaningful), the default is the full suite (about 12-15 min on 2 cores).  Results go to stdout
 (markdown) and to DIR (default ``benchmarks/results``): ``benchmarks.md``, ``benchmarks.json``,
@@ -31,6 +33,7 @@ from .ceiling import worker_ceiling
 from .harness import (BENCH_DIR, emit, ensure_pinned, git_info, log, machine_info, parse_cores, run_worker,
                       section, thread_env, versions, write_json)
 from .peer_diffrax import bench_diffrax
+from .peer_numbalsoda import bench_numbalsoda
 from .peer_numpy import bench_numpy
 from .peer_scipy import bench_scipy
 from .plan import make_plan
@@ -145,10 +148,12 @@ def driver(args):
     else:
         for name, fn in (("numpy", lambda: bench_numpy(model, plan, zshort)),
                          ("scipy", lambda: bench_scipy(model, plan, zref, targets)),
+                         ("numbalsoda", lambda: bench_numbalsoda(model, plan, zref, targets)),
                          ("diffrax", lambda: bench_diffrax(model, plan, zref, targets))):
             with section(R, f"peer {name}"):
                 R["peers"][name] = _guarded(fn)
-                if "error" in R["peers"][name]:
+                if "error" in R["peers"][name]:  # in the report too: a failed peer must not just vanish
+                    R["skipped"].append(f"{name}: failed: {R['peers'][name]['error']}")
                     log(f"  peer {name} failed: {R['peers'][name]['error']}")
                 if "skipped" in R["peers"][name]:
                     R["skipped"].append(f"{name}: {R['peers'][name]['skipped']}")
@@ -190,7 +195,7 @@ def main(argv=None, prog=None):
     ap.add_argument("--quick", action="store_true", help="smoke-sized run (~1.5 min): tiny horizons, few batches")
     ap.add_argument("--out", default=None, help="output folder (default benchmarks/results)")
     ap.add_argument("--cores", default=None, help="comma-separated CPU ids to pin to (default: the first two allowed)")
-    ap.add_argument("--no-peers", action="store_true", help="skip NumPy / scipy / diffrax peers")
+    ap.add_argument("--no-peers", action="store_true", help="skip the NumPy / scipy / numbalsoda / diffrax peers")
     ap.add_argument("--section", choices=("all", "schemes"), default="all",
                     help="all: the RK4 suite (benchmarks.md); schemes: the stiff scheme, turnaround and "
                          "sensitivities (schemes.md)")

@@ -188,6 +188,35 @@ def comparison_rows(R, by):
                          "note": ("matched " + tier if m["matched"] else f"NOT matched {tier} (best tried)")
                                  + f"; 2 cores = 2 processes assumed ideal; × same = vs project {base_d} peak; "
                                    f"lanes {sp['lanes']}"})
+    rows += numbalsoda_rows(R, peak64)
+    return rows
+
+
+def numbalsoda_rows(R, peak64):
+    """The numbalsoda peer at each accuracy tier (issue 24's 1e-6 m and 1e-9 m, then the suite's
+    float64 target), credited with two ideal processes on the two cores as scipy is."""
+    nb = R["peers"].get("numbalsoda") or {}
+    if "ladder" not in nb:
+        return []  # not installed or failed: the line under the table says which
+    rows, seen = [], set()
+    for tier, target in nb["tiers"].items():
+        m = nb[f"matched_{tier}"]
+        e = m["entry"]
+        name = f"≤ {tier} m" if tier != "float64" else "float64"
+        if tier == "float64" and e["rtol"] in seen and m["matched"]:
+            continue  # the same entry as a tier above: one row says it
+        seen.add(e["rtol"])
+        s_lane = e["s_per_10s_rollout_1core"]
+        rps2 = 2.0 / s_lane
+        rows.append({"method": "numbalsoda lsoda + numba cfunc RHS (per lane)", "batch": "1/process",
+                     "setting": f"rtol=atol={e['rtol']:g}", "err": e["err"],
+                     "throughput": f"{s_lane * 1e3:.3g} ms per rollout (1 core), {s_lane / 2 * 1e3:.3g} ms on 2 cores",
+                     "rollouts_per_s": rps2, "x_same": rps2 / (peak64 / N_FULL), "x_peak": rps2 / (peak64 / N_FULL),
+                     "note": (f"matched {name} (target {target:.3g} m)" if m["matched"]
+                              else f"NOT matched {name} (target {target:.3g} m; best tried)")
+                             + f"; {e['nfev_per_lane'] * (T_FULL / nb['T']):,.0f} RHS evals per rollout × "
+                               f"{nb['rhs']['ns_per_eval']:.0f} ns = {e['rhs_share']:.0%} of its time; 2 cores = 2 "
+                               f"processes assumed ideal; lanes {nb['lanes']}; contention {pct(e.get('foreign_cpu_frac'))}"})
     return rows
 
 
@@ -207,6 +236,10 @@ def where_time_goes(R, by):
         W[f"project step at batch {B} (timed in the same section)"] = (
             f"{step * 1e6:.3f} µs per lane-step (contention {pct(r.get('foreign_cpu_frac'))})")
         W["4 RHS evaluations (standalone RHS loop)"] = f"{4 * rhs * 1e6:.3f} µs ({4 * rhs / step:.0%})"
+        nbr = ((R["peers"].get("numbalsoda") or {}).get("rhs") or {}).get("ns_per_eval")
+        if nbr:
+            W[f"one RHS evaluation: JAX vmapped at batch {B} (per lane) vs the numba scalar cfunc (numbalsoda peer, 1 core)"] = (
+                f"{rhs * 1e9:.0f} ns vs {nbr:.0f} ns (JAX / numba = {rhs * 1e9 / nbr:.2f}×)")
         W["observe() extra at the step point (nested jvp for η̇_d, η̈_d, ratios)"] = f"{obs * 1e6:.3f} µs ({obs / step:.0%})"
         W["certificate every 200 steps (jacfwd + eigvals), per step"] = (
             f"{cert * 1e6:.3f} µs ({cert / step:.0%}); one check = {bd['stability_check_s_per_lane'] * 1e6:.1f} µs/lane "

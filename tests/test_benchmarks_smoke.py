@@ -83,7 +83,7 @@ def test_ceiling_accuracy_and_peers(quick):
         e = acc["project"][d]["err"]
         assert isinstance(e, float) and math.isfinite(e) and e >= 0
     peers = data["peers"]
-    for name in ("numpy", "scipy", "diffrax"):
+    for name in ("numpy", "scipy", "numbalsoda", "diffrax"):
         assert name in peers and "error" not in peers[name], (name, peers.get(name))
     assert all(_positive(r["lane_steps_per_s"]) for r in peers["numpy"]["runs"])
     assert peers["numpy"]["rhs_max_rel_diff_vs_jax"] < 1e-10  # the NumPy transcription is the same model
@@ -94,6 +94,12 @@ def test_ceiling_accuracy_and_peers(quick):
     if "skipped" not in dx:
         assert _positive(dx["rk4"]["lane_steps_per_s"])
         assert dx["tsit5"]["throughput"] and all(_positive(t["s_per_lane"]) for t in dx["tsit5"]["throughput"])
+    nb = peers["numbalsoda"]
+    if "skipped" not in nb:  # installed: checked itself, then one row per accuracy tier at least
+        assert nb["self_check"]["final_max_rel_diff"] <= nb["self_check"]["final_tol"]
+        assert _positive(nb["rhs"]["ns_per_eval"])
+        assert all(_positive(e["wall_s_per_lane"]) and e["nfev_per_lane"] > 0 for e in nb["ladder"])
+        assert sum(r["method"].startswith("numbalsoda") for r in data["comparison"]) >= 2
     rows = data["comparison"]
     assert rows and all("x_peak" in r for r in rows)
     assert "error" not in data["breakdown"], data["breakdown"]
@@ -149,3 +155,23 @@ def test_located_bench_reports_its_three_rows(tmp_path):
     assert set(rows) == {"stiff", "stiff rtol 1e-5", "rk4 auto"} and all(r["ms_per_rollout"] > 0 for r in rows.values())
     cp = subprocess.run([sys.executable, script, "--repeat", "0"], capture_output=True, text=True, timeout=120, cwd=REPO)
     assert cp.returncode == 2 and "--repeat" in cp.stderr
+
+
+def test_numbalsoda_peer_checks_itself_then_times():
+    """`python benchmarks/peer_numbalsoda.py` (the numba + numbalsoda peer; README cites its numbers):
+    numba and numbalsoda are installed (the `bench` extra; numbalsoda needs gfortran to build), the
+    port agrees with tests/reference_impl.py, and a short paper case is timed at two tolerances; bad
+    input is refused.  Fails, rather than skips, if the peer is missing."""
+    script = os.path.join(REPO, "benchmarks", "peer_numbalsoda.py")
+    cp = subprocess.run([sys.executable, script, "--horizon", "0.5", "--tols", "1e-6,1e-10", "--repeat", "1"],
+                        capture_output=True, text=True, timeout=300, cwd=REPO)
+    assert cp.returncode == 0, cp.stderr[-2000:]
+    (check,) = [ln for ln in cp.stdout.splitlines() if ln.startswith("self-check: ")]
+    assert "RHS max rel diff" in check and "final state over 0.5 s" in check
+    rows = [ln.split() for ln in cp.stdout.splitlines() if ln.startswith("tol ")]
+    assert [r[1] for r in rows] == ["1e-06:", "1e-10:"] and all(float(r[2]) > 0 for r in rows)
+    assert len([ln for ln in cp.stdout.splitlines() if ln.startswith("tier <= ")]) == 2
+    (rhs,) = [ln for ln in cp.stdout.splitlines() if ln.startswith("rhs: ")]
+    assert float(rhs.split()[1]) > 0
+    cp = subprocess.run([sys.executable, script, "--tols", "2"], capture_output=True, text=True, timeout=120, cwd=REPO)
+    assert cp.returncode == 2 and "--tols" in cp.stderr
