@@ -3,7 +3,7 @@
 Modules (see README.md, "Code"): ``harness`` (pinning, worker subprocesses, timing, contention,
 machine facts, JSON), ``plan`` (constants, quick/full plans), ``project`` (everything that calls
 into blfdsc_jax: the project's workers and breakdown, the ``Model`` adapter the others use),
-``ceiling``, ``peer_numpy`` (with ``np_model``), ``peer_scipy``, ``peer_diffrax``, ``accuracy``,
+``ceiling``, ``peer_numpy`` (with ``np_model``), ``peer_scipy``, ``peer_numbalsoda``, ``peer_diffrax``, ``accuracy``,
 ``summary``, ``report``, ``plot``, ``hlo``, and ``suite`` (the driver and command line).
 ``soa_bench.py`` and ``unroll_bench.py`` are stand-alone A/B scripts.
 

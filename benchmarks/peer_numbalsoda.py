@@ -307,17 +307,19 @@ def self_check(port, horizon=10.0):
        body rates ω converted to Euler rates (ω = J η̇, ω̇ = J η̈ + J̇ η̇): max |Δ| / (1 + |f|) ≤ 1e-11.
        Both are float64 evaluations of the same formulas along different routes (the reference solves
        3×3 systems by LU where the port inverts J in closed form); their differences are round-off,
-       a few ulp amplified by 1/cos θ and by the 1/τ₁ = 1e4 of (18) (measured ~1e-14); a wrong term is
-       off by its own size, O(1e-3) relative or more.
+       a few ulp amplified by 1/cos θ and by the 1/τ₁ = 1e4 of (18) (measured 2e-14, so the bound
+       leaves three orders of margin); a wrong term or coefficient is off by its own size, which on
+       these O(1) states is orders above 1e-11.
     2. The paper case (Section 6, θ(0) = 1.2) over ``horizon`` s, both by LSODA at rtol = atol = 1e-12
        (numbalsoda on the port, SciPy on the reference): every component of the final state within
        1e-8 (1 + |x|).  Measured over 10 s: 6e-12 (|Δζ| = 2e-11 m of |ζ| ≈ 50 m); SciPy's LSODA at
        1e-10 against its own 1e-12 differs by ~1e-8 m, so each solver is converged well below the
        bound and 1e-8 leaves three orders of margin for another machine's libm and step sequence.
        This part checks the call (data layout, initial state, horizon, solver) and the position loop
-       and filter: a 1e-3 relative error in k_ζ, τ₁ or τ₂ moves the final state by 1e-6 (1 + |x|);
-       it is weak on the attitude loop, which the closed loop forgets as it converges (1e-3 in I_xx
-       or K_η moves it by < 1e-11), which is why part 1 comes first.
+       and filter: a 1e-3 relative error in k_ζ, τ₁ or τ₂ moves the final state by 1e-6 (1 + |x|), a
+       10 % error in θ_c(0) by 2.5e-7 at 10 s (0.17 at 0.5 s), so the bound must stay this tight;
+       it is blind to the attitude loop, which the closed loop forgets as it converges (1e-3 in I_xx
+       or K_η moves it by ~1e-11, the size of the agreement itself), which is why part 1 comes first.
     """
     np = port.np
     R = reference_module()
