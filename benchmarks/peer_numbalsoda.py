@@ -18,10 +18,11 @@ and counts LSODA's evaluations per trajectory, so the RHS share of its time is k
 
 Stand-alone (the smoke test runs this)::
 
-    python benchmarks/peer_numbalsoda.py [--horizon 10] [--tols 1e-7,1e-10] [--repeat 3]
+    python benchmarks/peer_numbalsoda.py [--horizon 10] [--tols 1e-5,...,1e-12] [--repeat 3] [--lanes 1]
 
-self-checks on the paper case over ``--horizon`` s, then times the paper case at each tolerance
-(error against the NumPy reference) and prints ms per trajectory and the RHS's ns per evaluation.
+self-checks on the paper case over ``--horizon`` s, then walks the tolerances on the paper case
+(``--lanes 8``: the suite's 8 accuracy lanes), error against the NumPy reference, and prints ms per
+trajectory, the loosest tolerance of each tier and the RHS's ns per evaluation.
 
 Nothing heavy is imported at module level (the suite imports this module before it pins itself).
 """
@@ -472,13 +473,16 @@ def main(argv=None):
     ap.add_argument("--tols", default=",".join(f"1e-{k}" for k in range(5, 13)),
                     help="comma-separated rtol = atol values, loosest first (default 1e-5,...,1e-12)")
     ap.add_argument("--repeat", type=int, default=3, help="solves per tolerance, the best is kept (default 3)")
+    ap.add_argument("--lanes", type=int, default=1,
+                    help="1: the paper case (k_zeta = 10); N > 1: k_zeta = linspace(4, 12, N), the suite's accuracy "
+                         "lanes at N = 8, each with its own NumPy reference (~11 s per lane over 10 s)")
     a = ap.parse_args(argv)
     try:
         tols = [float(x) for x in a.tols.split(",")]
     except ValueError:
         tols = []
     for name, ok, rule in (("--horizon", 0 < a.horizon <= 10.0, "must be in (0, 10] s"),
-                           ("--repeat", a.repeat >= 1, "must be >= 1"),
+                           ("--repeat", a.repeat >= 1, "must be >= 1"), ("--lanes", a.lanes >= 1, "must be >= 1"),
                            ("--tols", bool(tols) and all(0 < x < 1 for x in tols), "must be numbers in (0, 1)")):
         if not ok:
             print(f"error: {name} {rule}", file=sys.stderr)
@@ -490,6 +494,7 @@ def main(argv=None):
     import numpy as np
 
     from .accuracy import pick
+    from .report import pct
 
     port = Port()
     try:
@@ -500,14 +505,32 @@ def main(argv=None):
     print(f"self-check: RHS max rel diff {chk['rhs_max_rel_diff']:.2g} (<= {RHS_REL_TOL:g}); final state over "
           f"{a.horizon:g} s max rel diff {chk['final_max_rel_diff']:.2g} (<= {FINAL_TOL:g}), |dzeta| "
           f"{chk['final_dzeta_m']:.2g} m; numba compile {port.compile_s:.1f} s")
-    vals = dict(reference_module().PAPER)
-    # err: against the reference of the self-check (SciPy LSODA at 1e-12, within ~2e-11 m of the port at 1e-12)
-    zr = np.asarray(chk["reference_zeta_T"])
-    ladder = time_ladder(port, vals, [0], a.horizon, tols, lambda z: float(np.linalg.norm(z[0] - zr)), TIERS,
-                         reps=a.repeat)
+    R = reference_module()
+    vals = dict(R.PAPER)
+    # err: max over lanes of |ζ(T) − ζ_ref(T)| against SciPy LSODA at 1e-12 on tests/reference_impl.py (the
+    # self-check's reference for the paper case; within ~2e-11 m of the port at 1e-12)
+    if a.lanes == 1:
+        zr = np.asarray([chk["reference_zeta_T"]])
+    else:
+        from .plan import KZ_RANGE
+
+        vals["k_zeta"] = np.linspace(*KZ_RANGE, a.lanes)
+        zr = []
+        for k in vals["k_zeta"]:
+            ref = R.reference_rollout({**R.PAPER, "k_zeta": float(k)}, "involute", horizon=a.horizon, method="LSODA",
+                                      rtol=CHECK_SOLVER_TOL, atol=CHECK_SOLVER_TOL)
+            if not ref["success"]:
+                print(f"error: the NumPy reference failed at k_zeta = {k:g}: {ref['status']}", file=sys.stderr)
+                return 1
+            zr.append(ref["zeta"][-1])
+        zr = np.asarray(zr)
+    ladder = time_ladder(port, vals, list(range(a.lanes)), a.horizon, tols,
+                         lambda z: float(np.max(np.linalg.norm(z - zr, axis=1))), TIERS, reps=a.repeat)
+    print(f"lanes: k_zeta = {', '.join(f'{k:g}' for k in np.atleast_1d(vals['k_zeta']))}; times: the mean over lanes "
+          f"of each lane's best of {a.repeat} solves")
     for e in ladder:
         print(f"tol {e['rtol']:g}: {e['wall_s_per_lane'] * 1e3:.3f} ms per trajectory (1 core), err {e['err']:.3g} m, "
-              f"{e['nfev_per_lane']:.0f} RHS evaluations, contention {e['foreign_cpu_frac']}")
+              f"{e['nfev_per_lane']:.0f} RHS evaluations, contention {pct(e['foreign_cpu_frac'])}")
     for tier, m in pick(ladder, TIERS).items():
         e = m["entry"]
         print(f"tier <= {m['target']:g} m: {'' if m['matched'] else 'NOT matched, best '}tol {e['rtol']:g}, "
