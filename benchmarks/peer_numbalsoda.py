@@ -379,12 +379,14 @@ def rhs_ns_per_eval(port, values, i=0, n=200_000, reps=5, horizon=10.0):
     usol, _ = port.lsoda(port.address, initial_state(values, i), np.concatenate([[0.0], ts]), data=p,
                          rtol=1e-8, atol=1e-8, mxstep=10**7)
     X = np.ascontiguousarray(usol[1:])
-    best = float("inf")
+    best, best_cpu = float("inf"), float("inf")
     for _ in range(reps):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         port.loop(ts, X, p, n)
         best = min(best, time.perf_counter() - t0)
-    return {"ns_per_eval": best / n * 1e9, "evals": n, "states": len(ts), "reps": reps}
+        best_cpu = min(best_cpu, time.thread_time() - c0)
+    return {"ns_per_eval": best / n * 1e9, "cpu_ns_per_eval": best_cpu / n * 1e9, "evals": n, "states": len(ts),
+            "reps": reps}
 
 
 def time_ladder(port, values, lanes, T, ladder, err_of, targets, reps=3):
@@ -401,21 +403,23 @@ def time_ladder(port, values, lanes, T, ladder, err_of, targets, reps=3):
         per_lane, zs, ok = [], [], True
         m = CpuMeter().start()
         for i, p, u0 in zip(lanes, data, u0s):
-            walls = []
+            walls, cpus = [], []
             for _ in range(reps):
-                t0 = time.perf_counter()
+                t0, c0 = time.perf_counter(), time.thread_time()
                 u_T, good = port.solve(port.address, u0, p, T, tol, tol)
                 walls.append(time.perf_counter() - t0)
+                cpus.append(time.thread_time() - c0)  # the solve's own CPU time: not inflated by time slicing
             pc = p.copy()
             port.solve(port.count_address, u0, pc, T, tol, tol)
             ok = ok and good and bool(np.all(np.isfinite(u_T)))
             zs.append(u_T[:3])
-            per_lane.append({"lane": i, "wall_s": min(walls), "walls_s": walls, "nfev": int(pc[COUNT]),
+            per_lane.append({"lane": i, "wall_s": min(walls), "walls_s": walls, "cpu_s": min(cpus), "nfev": int(pc[COUNT]),
                              "ok": good, "zeta_T": u_T[:3].tolist()})
         r = m.stop()
         err = err_of(np.array(zs))
         e = {"rtol": tol, "atol": tol, "err": err if ok else float("nan"), "ok": ok,
              "wall_s_per_lane": float(np.mean([d["wall_s"] for d in per_lane])),
+             "cpu_s_per_lane": float(np.mean([d["cpu_s"] for d in per_lane])),
              "nfev_per_lane": float(np.mean([d["nfev"] for d in per_lane])),
              "foreign_cpu_frac": r["foreign_cpu_frac"], "lanes": per_lane}
         out.append(e)
@@ -529,15 +533,16 @@ def main(argv=None):
     print(f"lanes: k_zeta = {', '.join(f'{k:g}' for k in np.atleast_1d(vals['k_zeta']))}; times: the mean over lanes "
           f"of each lane's best of {a.repeat} solves")
     for e in ladder:
-        print(f"tol {e['rtol']:g}: {e['wall_s_per_lane'] * 1e3:.3f} ms per trajectory (1 core), err {e['err']:.3g} m, "
+        print(f"tol {e['rtol']:g}: {e['wall_s_per_lane'] * 1e3:.3f} ms per trajectory (1 core; CPU time "
+              f"{e['cpu_s_per_lane'] * 1e3:.3f} ms), err {e['err']:.3g} m, "
               f"{e['nfev_per_lane']:.0f} RHS evaluations, contention {pct(e['foreign_cpu_frac'])}")
     for tier, m in pick(ladder, TIERS).items():
         e = m["entry"]
         print(f"tier <= {m['target']:g} m: {'' if m['matched'] else 'NOT matched, best '}tol {e['rtol']:g}, "
               f"{e['wall_s_per_lane'] * 1e3:.3f} ms per trajectory on 1 core, {e['wall_s_per_lane'] / 2 * 1e3:.3f} ms "
-              f"credited with 2 ideal processes")
+              f"credited with 2 ideal processes (CPU time {e['cpu_s_per_lane'] * 1e3:.3f} ms on 1 core)")
     rhs = rhs_ns_per_eval(port, vals, horizon=a.horizon)
-    print(f"rhs: {rhs['ns_per_eval']:.1f} ns per evaluation")
+    print(f"rhs: {rhs['ns_per_eval']:.1f} ns per evaluation (CPU time {rhs['cpu_ns_per_eval']:.1f} ns)")
     return 0
 
 

@@ -145,7 +145,8 @@ def build_report(R):
                  f"{c['rhs_states']} random states max rel. diff {fmt(c['rhs_max_rel_diff'], '.2g')} (≤ {c['rhs_tol']:g}); "
                  f"paper case over {c['horizon']:g} s at rtol = atol = {c['solver_tol']:g}, final state max rel. diff "
                  f"{fmt(c['final_max_rel_diff'], '.2g')} (≤ {c['final_tol']:g}), |Δζ| = {fmt(c['final_dzeta_m'], '.2g')} m. "
-                 f"Its numba RHS alone: {nb['rhs']['ns_per_eval']:.0f} ns per evaluation (one lane, one core). "
+                 f"Its numba RHS alone: {nb['rhs']['ns_per_eval']:.0f} ns per evaluation (one lane, one core; CPU time "
+                 f"{nb['rhs']['cpu_ns_per_eval']:.0f} ns). "
                  "Tiers: the loosest tolerance whose err ≤ 1e-6 m, ≤ 1e-9 m (issue 24) and ≤ the float64 target.")
     for line in R.get("skipped", []):
         L.append(f"\n- {line}")

@@ -211,9 +211,11 @@ def numbalsoda_rows(R, peak64):
         rows.append({"method": "numbalsoda lsoda + numba cfunc RHS (per lane)", "batch": "1/process",
                      "setting": f"rtol=atol={e['rtol']:g}", "err": e["err"],
                      "throughput": f"{s_lane * 1e3:.3g} ms per rollout (1 core), {s_lane / 2 * 1e3:.3g} ms on 2 cores",
+                     "cpu_ms_per_rollout": e["cpu_s_per_lane"] * (T_FULL / nb["T"]) * 1e3,
                      "rollouts_per_s": rps2, "x_same": rps2 / (peak64 / N_FULL), "x_peak": rps2 / (peak64 / N_FULL),
                      "note": (f"matched {name} (target {target:.3g} m)" if m["matched"]
                               else f"NOT matched {name} (target {target:.3g} m; best tried)")
+                             + f"; its CPU time {e['cpu_s_per_lane'] * (T_FULL / nb['T']) * 1e3:.3g} ms per rollout"
                              + f"; {e['nfev_per_lane'] * (T_FULL / nb['T']):,.0f} RHS evals per rollout × "
                                f"{nb['rhs']['ns_per_eval']:.0f} ns = {e['rhs_share']:.0%} of its time; 2 cores = 2 "
                                f"processes assumed ideal; lanes {nb['lanes']}; contention {pct(e.get('foreign_cpu_frac'))}"})
