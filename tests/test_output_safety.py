@@ -424,9 +424,19 @@ def test_plot_into_a_place_that_cannot_be_written_is_one_line(reference, tmp_pat
     res.mkdir()
     shutil.copy(reference / "results.nc", res / "results.nc")
     msg = one_line_error(capsys, ["plot", str(res), "--x", "theta0", "--metric", "status", "--out", "/proc/x.png"])
-    assert msg == "blfdsc: error: --out: cannot write '/proc/x.png': No such file or directory", msg
+    assert msg.startswith("blfdsc: error: --out: cannot write in directory '/proc': "), msg  # tried before drawing
     assert sorted(os.listdir(res)) == ["results.nc"]
-    moves, real = [], os.replace
+    real = os.replace
+
+    def full_disk(a, b):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(os, "replace", full_disk)  # a folder that takes files, and a write that fails
+    target = tmp_path / "full.png"
+    msg = one_line_error(capsys, ["plot", str(res), "--x", "theta0", "--metric", "status", "--out", str(target)])
+    assert msg == f"blfdsc: error: --out: cannot write {str(target)!r}: No space left on device", msg
+    assert sorted(os.listdir(tmp_path)) == ["r"]  # no temporary file left
+    moves = []
     monkeypatch.setattr(os, "replace", lambda a, b: (moves.append((str(a), str(b))), real(a, b))[1])
     target = tmp_path / "x.png"
     assert main(["plot", str(res), "--x", "theta0", "--metric", "status", "--out", str(target)]) == 0
@@ -520,7 +530,9 @@ def _fake_frontier(out):
      state.resolved) = F.brackets_from_scan(state.scan_holds, state.scan_known, state.scan_status, plan.scan_values)
     state.scanned = True
     outdir.claim(str(out), F.FRONTIER_LAYOUT, {"config": fs.config_json()})
-    F.frontier_dataset(fs, plan, state).to_netcdf(str(out / "frontier.nc"), engine="scipy", format="NETCDF3_64BIT")
+    outdir.Manifest(str(out), F.FRONTIER_LAYOUT).write(  # recorded, as a frontier writes it
+        str(out / "frontier.nc"), bytes(F.frontier_dataset(fs, plan, state).to_netcdf(engine="scipy",
+                                                                                     format="NETCDF3_64BIT")))
     return out
 
 
@@ -552,3 +564,156 @@ def test_plot_refuses_an_extension_it_cannot_write(reference, tmp_path, capsys):
         assert msg == (f"blfdsc: error: --out: {str(tmp_path / name)!r} must end in .png, .pdf or .svg "
                        "(the figure's format)"), msg
     assert sorted(os.listdir(tmp_path)) == ["r"]
+
+
+# ----------------------------------------------------------------------------- issue 23, second round
+
+def _resume_report(out, st):
+    report = E.RunReport()
+    bj.run_study(st, str(out), progress=False, heatmaps=False, report=report)
+    return report
+
+
+def test_a_resume_compares_the_axes_by_their_values_not_their_spelling(reference, tmp_path, capsys):
+    """0:1.4:6 and 0.0:1.4:6, the API's [0.0, 0.6] and the CLI's 0,0.6 are one grid: the directory
+    is resumed (every chunk reused), not refused as "a different study"."""
+    out = tmp_path / "resume"
+    shutil.copytree(reference, out)
+    assert main(["sweep", "--axis", "k_zeta=4.0:10.00:3", "--axis", "theta0=0.0,0.60", *FAST, "--out", str(out)]) == 0
+    assert "3 reused" in capsys.readouterr().out
+    st = study()
+    st.axes = [S.parse_axis("k_zeta", [4.0, 7.0, 10.0]), S.parse_axis("theta0", [0.0, 0.6])]  # the API's lists
+    report = _resume_report(out, st)
+    assert (report.reused, report.computed) == (3, 0)
+    xr.testing.assert_equal(load(out), load(reference))  # the numbers (the attributes keep the axes as written)
+    st.axes[1] = S.parse_axis("theta0", [0.0, 0.7])  # other values: another study
+    with pytest.raises(bj.StudyError, match=r"holds a different study \(axes\.theta0\.values \[0, 0\.6\] there, "
+                                            r"\[0, 0\.7\] here\)"):
+        _resume_report(out, st)
+
+
+def test_an_api_refusal_names_force_true_and_the_cli_names_force(reference, tmp_path, capsys):
+    out = tmp_path / "other"
+    shutil.copytree(reference, out)
+    st = study(horizon=0.03)
+    with pytest.raises(bj.StudyError) as e:
+        bj.run_study(st, str(out), progress=False, heatmaps=False)
+    assert str(e.value).endswith("use force=True to replace it or choose another output directory"), str(e.value)
+    assert "--force" not in str(e.value) and "--out" not in str(e.value)
+    (out / "notes.txt").write_text("mine")
+    with pytest.raises(bj.StudyError, match=r"which blfdsc did not write; force=True removes only the files a sweep "
+                                            r"recorded in manifest.json: move it away or choose another output "
+                                            r"directory$"):
+        bj.run_study(st, str(out), force=True, progress=False, heatmaps=False)
+    msg = one_line_error(capsys, ["sweep", *AXES, "--horizon", "0.03", "--chunk", "2", "--quiet", "--out", str(out)])
+    assert msg.endswith("use --force to replace it or choose another --out"), msg
+
+
+def test_a_resume_with_another_chunk_reuses_the_chunks_where_results_do_not_depend_on_it(reference, tmp_path, capsys):
+    """Fixed-step RK4 (and the stiff scheme) step each lane on its own: a resume with --chunk 3 runs
+    with the directory's chunk of 2, reusing its two finished chunks, and gives the same dataset."""
+    out = tmp_path / "resume"
+    shutil.copytree(reference, out)
+    for f in ("results.nc", "chunks/chunk_00002.npz"):  # an interrupted run: chunk 3 of 3 not done
+        (out / f).unlink()
+    assert main(["sweep", *AXES, "--horizon", "0.02", "--chunk", "3", "--out", str(out)]) == 0
+    o, e = capsys.readouterr()
+    assert "chunks of 2 lanes" in e.splitlines()[0], e
+    assert "note: resuming with the directory's chunk of 2 lanes, not 3" in e, e
+    assert "chunks: 1 computed (0 of them recomputed: damaged, unreadable or from other code), 2 reused" in o, o
+    xr.testing.assert_identical(load(out), load(reference))  # attributes too: the study as run, with chunk 2
+
+
+def test_a_resume_with_another_chunk_is_refused_where_results_depend_on_it(tmp_path, capsys, monkeypatch):
+    """RK4 dt = auto steps a chunk's lanes on one time grid: another chunk would be other numbers."""
+    st = study()
+    st.dt = "auto"
+    out = tmp_path / "auto"
+    E.claim_out_dir(st, str(out), False)  # a directory of that study (no rollout needed to be refused)
+    before = snapshot(out)
+    _no_rollout(monkeypatch)
+    msg = one_line_error(capsys, ["sweep", *AXES, "--dt", "auto", "--horizon", "0.02", "--chunk", "3", "--out",
+                                  str(out)])
+    assert msg == (f"blfdsc: error: output directory {str(out)!r} holds a different study (chunk 2 there, 3 here: "
+                   "with RK4 dt = auto the lanes of a chunk share one time grid, so the results depend on the chunk; "
+                   "resume with chunk 2); use --force to replace it or choose another --out"), msg
+    assert snapshot(out) == before
+
+
+def test_which_settings_make_the_chunk_matter():
+    def config(**kw):
+        st = study()
+        for k, v in kw.items():
+            setattr(st, k, v)
+        return st.config_json()
+
+    for kw in ({}, {"scheme": "stiff"}, {"scheme": "stiff", "dt": 1e-3}):  # each lane steps on its own
+        assert S.resume_difference(config(chunk=2, **kw), config(chunk=5, **kw)) is None, kw
+    auto = S.resume_difference(config(chunk=2, dt="auto"), config(chunk=5, dt="auto"))
+    assert auto.startswith("chunk 2 there, 5 here: with RK4 dt = auto"), auto
+    assert S.resume_difference(config(chunk=6, dt="auto"), config(chunk=1024, dt="auto")) is None  # both the whole grid
+
+
+def test_a_frontier_resume_keeps_the_directorys_chunk(tmp_path):
+    from blfdsc_jax.study import frontier as F
+
+    out = _fake_frontier(tmp_path / "fr")  # chunk 1024 (the default), fixed-step RK4
+    fs = F.FrontierSpec(along="k_zeta", lo=1.0, hi=3.0, study=S.Study(name="fr", horizon=0.01, chunk=8), scan=3)
+    fs.study.axes = [S.parse_axis("theta0", [0.0, 0.3, 0.6])]  # the same grid, written as a list
+    assert F.claim_frontier(fs, str(out)).study.chunk == 1024 and fs.study.chunk == 8
+    fs.study.dt = "auto"
+    with pytest.raises(bj.StudyError, match=r"different frontier \(study\.dt 2.5e-05 there, auto here"):
+        F.claim_frontier(fs, str(out))
+
+
+def test_a_refused_directory_is_said_before_anything_else(reference, tmp_path, capsys, monkeypatch):
+    """Without --quiet too: the refusal is the only line (before: the sweep's header line first)."""
+    out = tmp_path / "other"
+    shutil.copytree(reference, out)
+    _no_rollout(monkeypatch)
+    msg = one_line_error(capsys, ["sweep", *AXES, "--horizon", "0.03", "--chunk", "2", "--out", str(out)])
+    assert "holds a different study (horizon 0.02 there, 0.03 here)" in msg, msg
+    fr = _fake_frontier(tmp_path / "fr")
+    msg = one_line_error(capsys, ["frontier", "--along", "k_zeta=1:2", "--axis", "theta0=0,0.3,0.6",
+                                  "--horizon", "0.01", "--scan", "3", "--out", str(fr)])
+    assert "holds a different frontier (hi 3 there, 2 here)" in msg, msg
+
+
+def test_a_resume_never_writes_over_a_results_nc_you_edited(reference, tmp_path, capsys, monkeypatch):
+    """results.nc is rewritten by every resume: only while it is the file blfdsc recorded."""
+    out = tmp_path / "edited"
+    shutil.copytree(reference, out)
+    with open(out / "results.nc", "ab") as fh:
+        fh.write(b"my annotation")
+    before = snapshot(out)
+    _no_rollout(monkeypatch)
+    msg = one_line_error(capsys, ["sweep", *AXES, *FAST, "--out", str(out)])
+    assert msg == (f"blfdsc: error: output directory {str(out)!r} holds 'results.nc', which changed since blfdsc wrote "
+                   "it (its sha256 is not the one in manifest.json), so it counts as yours; a resume writes it again, "
+                   "and blfdsc writes only over the files it recorded in manifest.json: move it away or choose "
+                   "another --out"), msg
+    assert snapshot(out) == before
+    (out / "results.nc").unlink()  # moved away: the resume writes it again
+    monkeypatch.undo()
+    assert main(["sweep", *AXES, *FAST, "--out", str(out)]) == 0
+    xr.testing.assert_identical(load(out), load(reference))
+
+
+def test_a_heatmap_a_resume_would_draw_over_is_kept(reference, tmp_path, capsys):
+    """Also at write time: a figure blfdsc plot drew under a name the sweep draws is not replaced."""
+    out = tmp_path / "drawn"
+    shutil.copytree(reference, out)
+    (out / "heatmaps").mkdir()
+    (out / "heatmaps" / "status.png").write_bytes(b"\x89PNG mine")
+    msg = one_line_error(capsys, ["sweep", *AXES, *FAST, "--out", str(out)])
+    assert "holds 'heatmaps/status.png', which blfdsc did not write; a resume writes it again" in msg, msg
+    assert (out / "heatmaps" / "status.png").read_bytes() == b"\x89PNG mine"
+
+
+def test_an_out_dir_root_may_not_write_in_is_one_line(capsys, monkeypatch):
+    """The tests run as root: os.access says /proc is writable, yet no file can be made there; the
+    directory is tried by creating a file (before: the sweep went on to say /proc holds '1/')."""
+    _no_rollout(monkeypatch)
+    msg = one_line_error(capsys, ["sweep", *AXES, *FAST, "--out", "/proc"])
+    assert msg.startswith("blfdsc: error: --out: cannot write in directory '/proc': "), msg
+    assert msg.split(": ")[-1] in ("No such file or directory", "Permission denied"), msg

@@ -28,6 +28,7 @@ def add_parser(sub):
 
 def run(args) -> int:
     from ..study import frontier as F, spec as S
+    from ..study.outdir import CLI
 
     n_devices = setup_devices(args)
     try:
@@ -50,12 +51,17 @@ def run(args) -> int:
             st.name = f"frontier_{fs.along}"
         out = args.out or os.path.join("out", st.name)
         make_out_dir(out)  # before anything runs or is printed
+        asked = fs.study.chunk
+        fs = F.claim_frontier(fs, out, args.force, CLI)  # so is a directory refused
         say = (lambda msg: None) if args.quiet else (lambda msg: print(msg, file=sys.stderr, flush=True))
+        if fs.study.chunk != asked:
+            say(f"note: resuming with the directory's chunk of {fs.study.chunk} lanes, not {asked}: this frontier's "
+                "numbers do not depend on the chunk")
         if st.sensitivities:
             say(f"note: the study's sensitivities ({', '.join(st.sensitivities)}) are computed by sweep, not by frontier")
         say(f"frontier of '{fs.outcome}' along {fs.along} in [{fs.lo:g}, {fs.hi:g}] (tol {fs.tol:g}, scan {fs.scan}) "
             f"over {st.n_cells} cell(s), {st.horizon:g} s at {st.dt_text}, on {device_text(n_devices)} -> {out}")
-        ds = F.run_frontier(fs, out, force=args.force, devices=n_devices, progress=say)
+        ds = F.run_frontier(fs, out, devices=n_devices, progress=say, claimed=True, options=CLI)
     except S.StudyError as e:
         raise UsageError(str(e)) from None
     except KeyboardInterrupt:

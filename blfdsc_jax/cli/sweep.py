@@ -135,6 +135,8 @@ def build_study(args, default_study: str | None = DEFAULT_STUDY):
 def run(args) -> int:
     from ..study import engine as E, spec as S
 
+    from ..study.outdir import CLI
+
     n_devices = setup_devices(args)
     report, out = E.RunReport(), None
     try:
@@ -142,16 +144,18 @@ def run(args) -> int:
         plan = E.plan_study(st)  # every check (also: some cell is valid) before anything is printed or written
         out = args.out or os.path.join("out", st.name)
         make_out_dir(out)  # before anything runs or is printed
+        claimed = E.claim_out_dir(st, out, args.force, CLI)  # so is a directory refused
         if not args.quiet:
+            chunk = min(claimed.chunk, st.n_cells)
             print(f"sweep {st.name}: {st.n_cells} cells ({' x '.join(f'{a.name}[{len(a.values)}]' for a in st.axes) or 'one cell'}), "
-                  f"{st.horizon:g} s at {st.dt_text}, {st.dtype}, chunks of {min(st.chunk, st.n_cells)} lanes "
+                  f"{st.horizon:g} s at {st.dt_text}, {st.dtype}, chunks of {chunk} lanes "
                   f"on {device_text(n_devices)} -> {out}",
                   file=sys.stderr, flush=True)
             for a in st.axes:
                 if a.note:
                     print(f"note: {a.note}", file=sys.stderr)
-        ds = E.run_study(st, out, force=args.force, progress=not args.quiet, devices=n_devices, plan=plan,
-                         report=report)
+        ds = E.run_study(st, out, progress=not args.quiet, devices=n_devices, plan=plan, report=report,
+                         claimed=claimed, options=CLI)
     except S.StudyError as e:
         raise UsageError(str(e)) from None
     except KeyboardInterrupt:

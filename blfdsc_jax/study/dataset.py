@@ -82,7 +82,7 @@ def assemble(st: Study, out_dir: str, parts, cfg, flat, devices=None, order=None
         ds.attrs.update(rtol=float(cfg.rtol), atol=float(cfg.atol), sample_dt=float(cfg.sample_dt))
     if write:
         atomic_write(os.path.join(out_dir, "results.nc"), bytes(ds.to_netcdf(engine="scipy", format="NETCDF3_64BIT")),
-                     record=record)
+                     record=record, own_only=True)  # never over a results.nc you edited or wrote
     return ds
 
 

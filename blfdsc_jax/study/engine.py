@@ -13,6 +13,7 @@ assembled dataset (:mod:`.dataset`) is bit-identical to an uninterrupted run.  S
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import hashlib
 import io
@@ -31,9 +32,9 @@ from ..sim import rollout as R
 from ..sim.devices import lane_devices
 from .chunks import ChunkStore
 from .dataset import assemble
-from .outdir import Layout, Manifest, OutDirError, claim
+from .outdir import API, Layout, Manifest, Options, OutDirError, claim, read_marker
 from .progress import Progress, cells_speed, lane_steps_speed
-from .spec import Study, StudyError, check_cells, check_study, grid_values, invalid_reasons
+from .spec import Study, StudyError, check_cells, check_study, grid_values, invalid_reasons, resume_difference
 
 
 
@@ -65,9 +66,11 @@ def _default_heatmaps(axes_json: str) -> frozenset:
 
 SWEEP_LAYOUT = Layout("sweep", "study.json", files=("results.nc", "order.npy"),
                       dirs={"chunks": ("chunk_NNNNN.npz",), "heatmaps": ("*.png",)}, manifest="manifest.json",
-                      writes=_sweep_writes)
+                      writes=_sweep_writes, resume=resume_difference, rewrites=("results.nc",))
 """Everything a sweep writes into its output directory: ``--force`` removes the files it recorded in
-manifest.json (in a directory older than that record: the exact names of :func:`_sweep_writes`)."""
+manifest.json (in a directory older than that record: the exact names of :func:`_sweep_writes`).
+A resume compares the studies by their values (:func:`blfdsc_jax.study.spec.resume_difference`)
+and never writes results.nc over a file it did not record."""
 
 
 @dataclass
@@ -102,24 +105,52 @@ def plan_study(st: Study) -> Plan:
     return Plan(cfg, flat, reasons)
 
 
-def claim_out_dir(st: Study, out_dir: str, force: bool) -> str:
-    """Claim ``out_dir`` for ``st`` (:func:`blfdsc_jax.study.outdir.claim`); returns the study's fingerprint."""
+@dataclass(frozen=True)
+class Claim:
+    """An output directory claimed for a study (:func:`claim_out_dir`)."""
+
+    fingerprint: str
+    """The study's identity in its chunk files: the directory's own on a resume."""
+    chunk: int
+    """Lanes per chunk the run uses: on a resume the directory's, so its chunk files are reused."""
+    resumed: bool
+
+
+def claim_out_dir(st: Study, out_dir: str, force: bool, options: Options = API) -> Claim:
+    """Claim ``out_dir`` for ``st`` (:func:`blfdsc_jax.study.outdir.claim`).  A directory holding
+    the same study is resumed, compared by the values that determine the numbers
+    (:func:`blfdsc_jax.study.spec.resume_difference`): the axes' values, not how they were written,
+    and a chunk of another size where the numbers do not depend on it; the resume then keeps the
+    directory's chunk and its fingerprint (what its chunk files carry).  ``options``: how the
+    messages name ``force`` (:data:`~.outdir.API`, :data:`~.outdir.CLI`)."""
     config = st.config_json()
     fp = hashlib.sha256(json.dumps(config, sort_keys=True).encode()).hexdigest()
     try:
-        claim(out_dir, SWEEP_LAYOUT, {"config": config, "name": st.name, "title": st.title, "fingerprint": fp},
-              force=force)
+        created = claim(out_dir, SWEEP_LAYOUT, {"config": config, "name": st.name, "title": st.title,
+                                                "fingerprint": fp}, force=force, options=options)
+        marker = None if created else read_marker(out_dir, SWEEP_LAYOUT, options)
     except OutDirError as e:
         raise StudyError(str(e)) from None
-    return fp
+    if marker is None:
+        return Claim(fp, st.chunk, resumed=False)
+    return Claim(str(marker.get("fingerprint", fp)), int(marker["config"].get("chunk", st.chunk)), resumed=True)
 
 
-def cell_order(st: Study, plan: Plan, out_dir: str) -> np.ndarray:
+def chunk_note(st: Study, claimed: Claim) -> str:
+    """The line saying that a resume keeps the directory's chunk ('' when it is the one asked for)."""
+    if claimed.chunk == st.chunk:
+        return ""
+    return (f"note: resuming with the directory's chunk of {claimed.chunk} lanes, not {st.chunk}: this study's "
+            "numbers do not depend on the chunk, and its chunk files are reused as they are")
+
+
+def cell_order(st: Study, plan: Plan, out_dir: str, manifest: Manifest | None = None) -> np.ndarray:
     """The order in which cells are packed into chunks: the grid's (C order) with a fixed ``dt``;
     with ``dt = "auto"`` the cells sorted by their stable step at t = 0 (largest first), so that
     a chunk, which shares one time grid, holds lanes that need about the same step.  Saved as
     ``order.npy`` (resuming reuses it; an unreadable one is recomputed, and every chunk records
-    the cells it holds, so a changed order can never mix cells)."""
+    the cells it holds, so a changed order can never mix cells), recorded in ``manifest`` (default:
+    the directory's)."""
     n = st.n_cells
     if not plan.cfg.auto or plan.cfg.stiff:  # the stiff scheme's lanes step on their own
         return np.arange(n)
@@ -134,13 +165,14 @@ def cell_order(st: Study, plan: Plan, out_dir: str) -> np.ndarray:
     order = np.argsort(-np.where(np.isfinite(h0), h0, -np.inf), kind="stable")
     buf = io.BytesIO()
     np.save(buf, order)
-    Manifest(out_dir, SWEEP_LAYOUT).write(path, buf.getvalue())
+    (manifest or Manifest(out_dir, SWEEP_LAYOUT)).write(path, buf.getvalue())
     return order
 
 
 def run_study(st: Study, out_dir: str, *, force: bool = False, progress: bool = True, heatmaps: bool = True,
               stream=None, devices=None, process_index: int | None = None, process_count: int | None = None,
-              wait_timeout_s: float | None = None, plan: Plan | None = None, report: RunReport | None = None):
+              wait_timeout_s: float | None = None, plan: Plan | None = None, report: RunReport | None = None,
+              claimed: Claim | None = None, options: Options = API):
     """Run (or resume) a study into ``out_dir``; returns the xarray Dataset (also in results.nc).
 
     Each chunk's lanes are split over ``devices`` (default: every local device, see
@@ -149,7 +181,10 @@ def run_study(st: Study, out_dir: str, *, force: bool = False, progress: bool = 
     runs the chunks c with c mod count = i, then waits (at most ``wait_timeout_s``, default for
     ever) for the others' chunk files, verifying them as its own; process 0 writes results.nc and
     the heatmaps, the others return the same dataset without writing.  ``plan``: the result of
-    :func:`plan_study` if the caller already has it; ``report``: a :class:`RunReport` to fill.
+    :func:`plan_study` if the caller already has it; ``report``: a :class:`RunReport` to fill;
+    ``claimed``: the result of :func:`claim_out_dir` if the caller already claimed ``out_dir``
+    (``force`` and ``options`` are then not used).  A resume runs with the directory's chunk
+    (:class:`Claim`), said on ``stream`` with ``progress``.
     """
     import jax
 
@@ -161,10 +196,17 @@ def run_study(st: Study, out_dir: str, *, force: bool = False, progress: bool = 
     t = time.perf_counter()
     devs = lane_devices(devices)
     plan = plan or plan_study(st)
-    fingerprint = claim_out_dir(st, out_dir, force)
-    order = cell_order(st, plan, out_dir)
-    manifest = Manifest(out_dir, SWEEP_LAYOUT)  # every file written below is recorded there
-    store = ChunkStore(os.path.join(out_dir, "chunks"), identity(st.dtype, devs[0]), fingerprint, manifest)
+    claimed = claimed or claim_out_dir(st, out_dir, force, options)
+    if claimed.chunk != st.chunk:
+        if progress:
+            print(chunk_note(st, claimed), file=stream or sys.stderr)
+        st = dataclasses.replace(st, chunk=claimed.chunk)  # the caller's study is left as it was
+    manifest = Manifest(out_dir, SWEEP_LAYOUT, options)  # every file written below is recorded there
+    try:
+        order = cell_order(st, plan, out_dir, manifest)
+    except OutDirError as e:  # an order.npy there that blfdsc did not write
+        raise StudyError(str(e)) from None
+    store = ChunkStore(os.path.join(out_dir, "chunks"), identity(st.dtype, devs[0]), claimed.fingerprint, manifest)
     os.makedirs(store.dir, exist_ok=True)
     runner = _Chunks(st, plan, store, order, devs, progress, stream, report)
     t = _lap(report, "plan", t)
@@ -173,14 +215,17 @@ def run_study(st: Study, out_dir: str, *, force: bool = False, progress: bool = 
         _wait_for_chunks([store.path(c) for c in range(runner.n)], wait_timeout_s, progress, stream)
         parts.update(runner.run([c for c in range(runner.n) if c not in parts]))  # the others': verified too
     t = _lap(report, "chunks", t)
-    ds = assemble(st, out_dir, [parts[c] for c in range(runner.n)], plan.cfg, plan.flat, devs, order,
-                  write=pi == 0, identity=store.identity, record=manifest)
-    t = _lap(report, "write", t)
-    if heatmaps and pi == 0:
-        from . import heatmaps as H  # matplotlib only when drawing
+    try:  # results.nc and the heatmaps are written only over the files blfdsc recorded (Manifest.write)
+        ds = assemble(st, out_dir, [parts[c] for c in range(runner.n)], plan.cfg, plan.flat, devs, order,
+                      write=pi == 0, identity=store.identity, record=manifest)
+        t = _lap(report, "write", t)
+        if heatmaps and pi == 0:
+            from . import heatmaps as H  # matplotlib only when drawing
 
-        H.study_heatmaps(ds, os.path.join(out_dir, "heatmaps"), st, write=manifest.write)
-        _lap(report, "heatmaps", t)
+            H.study_heatmaps(ds, os.path.join(out_dir, "heatmaps"), st, write=manifest.write)
+            _lap(report, "heatmaps", t)
+    except OutDirError as e:
+        raise StudyError(str(e)) from None
     return ds
 
 

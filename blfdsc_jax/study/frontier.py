@@ -25,6 +25,7 @@ comparison (``rms_position_error<0.01``); several joined by ``,`` must all hold.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import io
 import json
@@ -40,14 +41,30 @@ import numpy as np
 from ..model import params as P
 from ..sim import rollout as R
 from ..sim.config import STATUS
-from .outdir import Layout, Manifest, OutDirError, atomic_write, claim
-from .spec import Study, StudyError, check_study, grid_values
+from .outdir import API, Layout, Manifest, Options, OutDirError, atomic_write, claim, differences, read_marker
+from .spec import Study, StudyError, check_study, comparable, grid_values, resume_difference
+
+
+def _resume_difference(old: Mapping, new: Mapping) -> str | None:
+    """Why a frontier directory of ``old`` cannot be resumed as ``new`` (their
+    :meth:`FrontierSpec.config_json`): the study inside is compared by its values, as a sweep's
+    (:func:`blfdsc_jax.study.spec.resume_difference`; a chunk of another size only where the numbers
+    depend on it, the runs of a chunk being cells × scan)."""
+    a = {**old, "study": comparable(old.get("study") or {})}
+    b = {**new, "study": comparable(new.get("study") or {})}
+    if a != b:
+        return differences(a, b)
+    return resume_difference(old.get("study") or {}, new.get("study") or {}, runs_per_cell=int(new.get("scan", 1)))
+
 
 FRONTIER_WRITES = ("frontier.nc", "state.npz", "plots/frontier.png")
 FRONTIER_LAYOUT = Layout("frontier", "frontier.json", files=("frontier.nc", "state.npz"), dirs={"plots": ("frontier.png",)},
-                         manifest="manifest.json", writes=lambda rel, marker: rel in FRONTIER_WRITES)
+                         manifest="manifest.json", writes=lambda rel, marker: rel in FRONTIER_WRITES,
+                         resume=_resume_difference, rewrites=("frontier.nc",))
 """Everything a frontier writes into its output directory: ``--force`` removes the files it recorded
-in manifest.json (in a directory older than that record: the exact names of FRONTIER_WRITES)."""
+in manifest.json (in a directory older than that record: the exact names of FRONTIER_WRITES).  A
+resume compares by values (:func:`_resume_difference`) and never writes frontier.nc over a file it
+did not record."""
 STATE_FORMAT = 1
 
 _OPS = {"<=": operator.le, ">=": operator.ge, "<": operator.lt, ">": operator.gt, "==": operator.eq, "!=": operator.ne}
@@ -336,21 +353,47 @@ def _run(fs, plan, cells, values, devices, progress):
     return tuple(np.concatenate(a) for a in zip(*parts))
 
 
-def run_frontier(fs: FrontierSpec, out_dir: str, *, force: bool = False, devices=None,
-                 progress: Callable | None = None, plots: bool = True):
-    """Run (or resume) a frontier into ``out_dir``; returns the xarray Dataset (also frontier.nc).
-
-    ``progress(message)`` is told what each stage does (the scan, each bisection iteration)."""
-    plan = plan_frontier(fs)
+def claim_frontier(fs: FrontierSpec, out_dir: str, force: bool = False, options: Options = API) -> FrontierSpec:
+    """Claim ``out_dir`` for ``fs`` (:func:`blfdsc_jax.study.outdir.claim`); returns the frontier to
+    run: ``fs`` itself, or on a resume with another chunk where the numbers do not depend on it
+    (:func:`_resume_difference`) a copy with the directory's chunk, as a sweep resumes.
+    ``options``: how the messages name ``force``."""
+    check_frontier(fs)
     try:
-        claim(out_dir, FRONTIER_LAYOUT, {"config": fs.config_json(), "title": fs.study.title or fs.study.name},
-              force=force)
+        created = claim(out_dir, FRONTIER_LAYOUT, {"config": fs.config_json(),
+                                                   "title": fs.study.title or fs.study.name},
+                        force=force, options=options)
+        marker = None if created else read_marker(out_dir, FRONTIER_LAYOUT, options)
     except OutDirError as e:
         raise StudyError(str(e)) from None
+    chunk = int(((marker or {}).get("config", {}).get("study") or {}).get("chunk", fs.study.chunk))
+    if chunk == fs.study.chunk:
+        return fs
+    return dataclasses.replace(fs, study=dataclasses.replace(fs.study, chunk=chunk))
+
+
+def run_frontier(fs: FrontierSpec, out_dir: str, *, force: bool = False, devices=None,
+                 progress: Callable | None = None, plots: bool = True, claimed: bool = False,
+                 options: Options = API):
+    """Run (or resume) a frontier into ``out_dir``; returns the xarray Dataset (also frontier.nc).
+
+    ``progress(message)`` is told what each stage does (the scan, each bisection iteration).
+    ``claimed``: the caller already claimed ``out_dir`` (:func:`claim_frontier`, whose frontier ``fs``
+    is); else it is claimed here (``force``, ``options``)."""
+    if not claimed:
+        fs = claim_frontier(fs, out_dir, force, options)
+    plan = plan_frontier(fs)
+    try:
+        return _run_claimed(fs, plan, out_dir, devices, progress, plots, options)
+    except OutDirError as e:  # a file there that a resume would write over, and is not blfdsc's
+        raise StudyError(str(e)) from None
+
+
+def _run_claimed(fs, plan, out_dir, devices, progress, plots, options):
     from ..provenance import identity
 
     ident = identity(plan.cfg.dtype)
-    manifest = Manifest(out_dir, FRONTIER_LAYOUT)  # every file written below is recorded there
+    manifest = Manifest(out_dir, FRONTIER_LAYOUT, options)  # every file written below is recorded there
     state_path = os.path.join(out_dir, "state.npz")
     say = progress or (lambda msg: None)
     st = State.load(state_path, plan.n_cells, plan.scan_values, ident)

@@ -22,6 +22,7 @@ from ..model import params as P
 from ..model.references import REFERENCES
 from ..sim import rollout as R
 from . import variables as V
+from .outdir import differences
 from .views import PlotError, study_plots
 
 MAX_CHUNKS = 10_000
@@ -129,6 +130,58 @@ def _plain(v):
         return v
     a = np.asarray(v, dtype=float)
     return a.tolist()
+
+
+# ----------------------------------------------------------------------------- what a resume compares
+
+def comparable(config: Mapping[str, Any]) -> dict:
+    """A study's identity (:meth:`Study.config_json`) as a resume compares it: by the values that
+    determine the numbers, not by how they were written.  The axes are their values (``0:1.4:6``
+    and ``0.0:1.4:6``, a Python list and a CLI list of the same numbers are one grid; the spec
+    text stays in study.json for the reader), ``K_eta``/``A_eta`` of ``set`` their three axes (one
+    number is the same on all three), and the chunk is left out (:func:`resume_difference`
+    decides where it matters)."""
+    out = {k: v for k, v in config.items() if k != "chunk"}
+    if isinstance(config.get("axes"), list):
+        out["axes"] = [{k: v for k, v in a.items() if k != "spec"} if isinstance(a, dict) else a
+                       for a in config["axes"]]
+    if isinstance(config.get("set"), dict):
+        out["set"] = {k: (np.broadcast_to(np.asarray(v, float), (3,)).tolist()
+                          if k in P.VECTOR_NAMES and not isinstance(v, str) and np.size(v) == 1 else v)
+                      for k, v in config["set"].items()}
+    return out
+
+
+def chunk_matters(config: Mapping[str, Any]) -> bool:
+    """Whether a study's numbers depend on how its cells are split into chunks: only with RK4 and
+    ``dt = "auto"``, whose lanes step on one time grid, the smallest step any live lane of the
+    batch needs (:mod:`blfdsc_jax.sim.auto`), so a cell's numbers move with its batch-mates at the
+    integrator-error level.  A fixed RK4 step is the same for every lane whatever its batch, and
+    the stiff scheme controls each lane's step on its own (:mod:`blfdsc_jax.sim.stiff`; a batch
+    only waits for its slowest lane): there a cell's numbers are its own."""
+    return config.get("scheme") == "rk4" and config.get("dt") == "auto"
+
+
+def lanes_per_chunk(config: Mapping[str, Any], runs_per_cell: int = 1) -> int:
+    """The lanes of one chunk, min(chunk, runs): a chunk larger than the whole grid is the grid."""
+    runs = int(np.prod([len(a["values"]) for a in config.get("axes", [])])) * int(runs_per_cell)
+    return min(int(config.get("chunk", DEFAULT_CHUNK)), runs)
+
+
+def resume_difference(old: Mapping[str, Any], new: Mapping[str, Any], runs_per_cell: int = 1) -> str | None:
+    """Why a directory holding study ``old`` cannot be resumed as study ``new`` (both
+    :meth:`Study.config_json`), in words; None when it can.  A different chunk does not stop a
+    resume where the numbers do not depend on it (:func:`chunk_matters`): the resume then runs
+    with the directory's chunk, so its chunk files are reused as they are.  ``runs_per_cell``: the
+    runs one cell takes at once (a frontier's scan)."""
+    a, b = comparable(old), comparable(new)
+    if a != b:
+        return differences(a, b)
+    if chunk_matters(new) and lanes_per_chunk(old, runs_per_cell) != lanes_per_chunk(new, runs_per_cell):
+        return (f"chunk {old.get('chunk')} there, {new.get('chunk')} here: with RK4 dt = auto the lanes of a "
+                f"chunk share one time grid, so the results depend on the chunk; resume with chunk "
+                f"{old.get('chunk')}")
+    return None
 
 
 # ----------------------------------------------------------------------------- parsing
