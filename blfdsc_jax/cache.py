@@ -14,9 +14,13 @@ Imports nothing from the package; :mod:`blfdsc_jax` calls :func:`enable` when im
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
+import logging
 import os
 import platform
+import threading
+from typing import Callable
 
 MAX_BYTES = 4 * 2 ** 30
 """Largest size of the cache directory (bytes); older entries are evicted beyond it."""
@@ -77,3 +81,90 @@ def directory() -> str | None:
     import jax
 
     return jax.config.jax_compilation_cache_dir or None
+
+
+COMPILE_NOTICE_S = 1.0
+"""A compile is said (:func:`compile_notice`) once it has run this long.  Every run, warm ones too,
+compiles a few tiny programs the cache does not keep (dtype conversions, the initial-pitch check:
+0.01-0.1 s each, under :data:`MIN_COMPILE_S`); the rollout programs a cold run compiles take
+2-30 s; and a warm run's loads from the cache are not compiles at all."""
+_COMPILE_EVENT = "/jax/core/compile/backend_compile_duration"  # jax._src.dispatch.BACKEND_COMPILE_EVENT
+_MISS = "PERSISTENT COMPILATION CACHE MISS"  # jax._src.compiler.log_persistent_cache_miss
+
+
+@contextlib.contextmanager
+def compile_notice(say: Callable[[], None], after_s: float = COMPILE_NOTICE_S):
+    """While the block runs, call ``say()`` (once, from a timer thread) when XLA has been compiling
+    one program for ``after_s`` seconds: a program the persistent cache did not hold, or any program
+    with the cache off.  Loading a program from the cache never calls it.
+
+    JAX tells when a compile ends (its duration event) and when it starts (a scalar event, for
+    loads from the cache too); which of them compile is in its compiler's log record of a cache
+    miss (emitted at DEBUG level just before it compiles), read here by a filter on that logger
+    that passes every other record on exactly as before.  Without those hooks (another JAX) it
+    calls ``say()`` at once, as a notice that the run may compile."""
+    try:
+        from jax import monitoring
+    except ImportError:  # pragma: no cover
+        monitoring = None
+    hooks = ("register_scalar_listener", "unregister_scalar_listener", "register_event_duration_secs_listener",
+             "unregister_event_duration_listener")
+    if monitoring is None or not all(hasattr(monitoring, h) for h in hooks):
+        say()
+        yield
+        return
+    lock, state = threading.Lock(), {"timer": None, "said": False}
+    cached = directory() is not None
+
+    def fire():
+        with lock:
+            if state["said"]:
+                return
+            state["said"] = True
+        say()
+
+    def start():  # a compile begins: say it if it is still running after after_s
+        with lock:
+            if state["said"] or state["timer"] is not None:
+                return
+            timer = state["timer"] = threading.Timer(after_s, fire)
+        timer.daemon = True
+        timer.start()  # outside the lock, which fire() takes (a cancel before the start still holds)
+
+    def stop():
+        with lock:
+            if state["timer"] is not None:
+                state["timer"].cancel()
+                state["timer"] = None
+
+    def on_scalar(event, value, **kwargs):
+        if event == _COMPILE_EVENT and not cached:  # with the cache off every start is a compile
+            start()
+
+    def on_duration(event, duration, **kwargs):
+        if event == _COMPILE_EVENT:
+            stop()
+
+    logger = logging.getLogger("jax._src.compiler")
+    level = logger.getEffectiveLevel()
+
+    class _Misses(logging.Filter):
+        def filter(self, record):
+            if record.getMessage().startswith(_MISS):
+                start()
+            return record.levelno >= level  # what the logger let through before
+
+    misses = _Misses()
+    own_level = logger.level
+    logger.addFilter(misses)
+    logger.setLevel(min(level, logging.DEBUG))
+    monitoring.register_scalar_listener(on_scalar)
+    monitoring.register_event_duration_secs_listener(on_duration)
+    try:
+        yield
+    finally:
+        monitoring.unregister_scalar_listener(on_scalar)
+        monitoring.unregister_event_duration_listener(on_duration)
+        logger.removeFilter(misses)
+        logger.setLevel(own_level)
+        stop()

@@ -339,3 +339,23 @@ def test_a_scheme_of_the_other_family_drops_the_files_step():
     st = S.Study(axes=[], dt=1e-3, scheme="stiff")
     S.apply_overrides(st, scheme="rodas4")
     assert st.dt == 1e-3
+
+
+def test_a_one_chunk_sweep_s_progress_ends_in_its_true_final_state(tmp_path, capsys):
+    """The bar's last line says done, with a speed (before: "100% ... compiling/warming up  ETA --"
+    when the only report came at the end); a report before the end says warming up, never compiling."""
+    code = main(["sweep", "--axis", "k_zeta=4:10:3", "--set", "theta0=0", "--horizon", "0.02", "--chunk", "3",
+                 "--out", str(tmp_path / "one")])
+    assert code == 0
+    bars = [line for line in capsys.readouterr().err.splitlines() if "%|" in line]
+    assert bars and "100.0%" in bars[-1] and bars[-1].endswith("done"), bars
+    assert "lane-steps/s" in bars[-1] and not any("compiling" in b for b in bars), bars
+
+    import io
+
+    from blfdsc_jax.study.progress import Progress, cells_speed
+
+    stream = io.StringIO()
+    bar = Progress(4, cells_speed(2.0), stream=stream)
+    bar.update(4, note="chunk 1/1")  # done at its first report: no steady speed, the average instead
+    assert stream.getvalue().strip().splitlines()[-1].endswith("cells/s on average  done"), stream.getvalue()

@@ -1,8 +1,10 @@
 """Progress of a long run on stderr: a ``tqdm`` bar with the ETA and the speed in its postfix.
 
 The bar's own rate includes the first segment, which also compiles; the postfix's ETA and speed
-are measured from the first report on, so they describe the steady run.  On a terminal the bar is
-redrawn in place; on a pipe or a log file it writes one line every 10 s (and the last one).
+are measured from the first report on, so they describe the steady run.  The last state says
+``done`` with the steady speed, or, for work that finished at its first report (a one-chunk sweep),
+the average over the whole run.  On a terminal the bar is redrawn in place; on a pipe or a log file
+it writes one line every 10 s (and the last one).
 """
 
 from __future__ import annotations
@@ -75,6 +77,7 @@ class Progress:
         self.enabled = enabled
         stream = stream or sys.stderr
         tty = hasattr(stream, "isatty") and stream.isatty()
+        self.stream, self.t_start = stream, time.perf_counter()
         self.rate_t0, self.rate_w0 = None, 0
         self.done = 0
         self.bar = None
@@ -96,14 +99,27 @@ class Progress:
         step, self.done = done_work - self.done, done_work
         if self.bar is None:
             return
-        if not math.isfinite(rate):
-            speed = "compiling/warming up"
-        else:
+        final = done_work >= self.total
+        if math.isfinite(rate):
             speed = self.speed(rate) if self.speed else ""
-        self.bar.set_postfix_str(f"{note}  {speed}  ETA {fmt_s(eta)}".strip(), refresh=False)
+        elif final:  # all done at the first report: no steady rate, the whole run's average instead
+            elapsed = now - self.t_start
+            speed = f"{self.speed(self.total / elapsed)} on average" if self.speed and elapsed > 0 else ""
+        else:
+            speed = "warming up"  # the first segment: compiled or loaded from the cache, no speed yet
+        self.bar.set_postfix_str(f"{note}  {speed}  {'done' if final else 'ETA ' + fmt_s(eta)}".strip(),
+                                 refresh=False)
         self.bar.update(step)
-        if done_work >= self.total:
+        if final:
             self.close()
+
+    def write(self, text: str) -> None:
+        """One line on the bar's stream, the bar (if shown) cleared and redrawn around it; safe from
+        another thread (tqdm's lock)."""
+        if self.bar is not None:
+            self.bar.write(text, file=self.bar.fp)
+        else:
+            print(text, file=self.stream, flush=True)
 
     def close(self):
         if self.bar is not None:
