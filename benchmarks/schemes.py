@@ -171,7 +171,7 @@ def _turnaround(pl):
         for scheme in ("rk4", "stiff"):
             rows = []
             for temp in ("cold", "warm"):
-                args = ["simulate", "--preset", "paper", "--json"] + ([] if scheme == "rk4" else ["--scheme", "stiff"])
+                args = ["simulate", "--preset", "paper", "--json", "--scheme", scheme]  # simulate's default is stiff
                 wall, cp = _timed(project.cli_command(*args), env)
                 ok = cp.returncode == 0
                 res = json.loads(cp.stdout) if ok else {}
@@ -382,7 +382,7 @@ def report(R) -> str:
           f"CLI import alone: {t.get('import_s', float('nan')):.2f} s.", ""]
     for scheme in ("rk4", "stiff"):
         for r in t.get(f"simulate_{scheme}", []):
-            L.append(f"- `blfdsc simulate --preset paper --json{' --scheme stiff' if scheme == 'stiff' else ''}`, "
+            L.append(f"- `blfdsc simulate --preset paper --json --scheme {scheme}`, "
                      f"{r['cache']} cache: {r['wall_s']:.2f} s ({r['n_steps']} steps, {r['status']})"
                      + (f" [warm <= {TARGETS['simulate_warm_s']:g} s: "
                         f"{'met' if r['wall_s'] <= TARGETS['simulate_warm_s'] else 'MISSED'}]" if r["cache"] == "warm" else ""))

@@ -9,7 +9,9 @@ import pytest
 
 from blfdsc_jax.cli import main
 
-FAST = ["--horizon", "0.05", "--dt", "2.5e-5"]
+FAST = ["--scheme", "rk4", "--horizon", "0.05", "--dt", "2.5e-5"]
+"""simulate's default is the stiff scheme; these tests run the suite's single-lane RK4 programs."""
+RK4 = ["--scheme", "rk4"]
 
 
 def run_cli(capsys, *argv):
@@ -72,7 +74,7 @@ def test_simulate_plots(tmp_path, capsys):
             assert fh.read(8) == b"\x89PNG\r\n\x1a\n"
 
 
-ESCAPE = ["--reference", "involute_printed", "--set", "theta0=0", "--horizon", "0.05", "--dt", "2.5e-5"]
+ESCAPE = ["--reference", "involute_printed", "--set", "theta0=0", *FAST]
 """A run whose filter (11) escapes at t ≈ 0.0228 s (the printed y_d has ẏ_d(0) = −5; test_rollout.py)."""
 
 
@@ -254,17 +256,19 @@ BAD = [
     (["--horizon", "-1e1"], "horizon must be > 0, got '-1e1'"),
     (["--record-every", "-1e-3"], "record_every must be > 0, got '-1e-3'"),
     (["--dt", "-inf"], "dt must be a finite number, got '-inf'"),
-    (["--horizon", "60000"], "dt: 2400000000 RK4 steps of 2.5e-05 s over the 60000 s horizon"),
-    (["--horizon", "1e9", "--dt", "1e-12"], "dt: 1000000000000000000000 RK4 steps"),
-    (["--record-every", "1e-7", "--horizon", "0.5"], "record_every must be >= the step (2.5e-05 s): RK4 records at "
-                                                     "its step points, got 1e-07"),
+    ([*RK4, "--horizon", "60000"], "dt: 2400000000 RK4 steps of 2.5e-05 s over the 60000 s horizon"),
+    ([*RK4, "--horizon", "1e9", "--dt", "1e-12"], "dt: 1000000000000000000000 RK4 steps"),
+    (["--horizon", "1e9", "--dt", "1e-12"], "dt: 1000000000000000000000 steps of the stiff scheme"),
+    ([*RK4, "--record-every", "1e-7", "--horizon", "0.5"],
+     "record_every must be >= the step (2.5e-05 s): RK4 records at its step points, got 1e-07"),
     (["--scheme", "stiff", "--record-every", "1e-4", "--horizon", "0.5"], "record_every must be >= sample_dt (0.001 s)"),
-    (["--record-every", "2.5e-5", "--horizon", "100"], "record_every: 4000001 samples (one every 2.5e-05 s over 100 s) "
-                                                       "x 1 run need a 0.688 GiB trajectory buffer"),
+    ([*RK4, "--record-every", "2.5e-5", "--horizon", "100"],
+     "record_every: 4000001 samples (one every 2.5e-05 s over 100 s) x 1 run need a 0.688 GiB trajectory buffer"),
     (["--scheme", "rk4", "--rtol", "1e-3"], "rtol applies only to the stiff scheme, and this run's scheme is rk4"),
-    (["--atol", "1e-6"], "atol applies only to the stiff scheme"),
-    (["--sample-dt", "1e-3"], "sample_dt applies only to the stiff scheme"),
-    (["--dt-max", "1e-4"], "dt_max applies only with dt = auto, and this run's dt is fixed (2.5e-05 s)"),
+    ([*RK4, "--atol", "1e-6"], "atol applies only to the stiff scheme"),
+    ([*RK4, "--sample-dt", "1e-3"], "sample_dt applies only to the stiff scheme"),
+    ([*RK4, "--dt-max", "1e-4"], "dt_max applies only with dt = auto, and this run's dt is fixed (2.5e-05 s)"),
+    (["--dt", "1e-3", "--dt-max", "1e-2"], "dt_max applies only with dt = auto"),  # the default scheme's fixed step
     (["--scheme", "stiff", "--dt", "1e-3", "--dt-max", "1e-2"], "dt_max applies only with dt = auto"),
     (["--scheme", "stiff", "--dtype", "float32", "--rtol", "1e-12"], "rtol must be >= 10 eps of float32 (1.19e-06)"),
 ]
@@ -298,3 +302,116 @@ def test_a_reader_that_leaves_early_gets_no_traceback():
     err = proc.stderr.read()
     assert proc.wait(timeout=300) == 141
     assert "Traceback" not in err and "BrokenPipe" not in err and "Exception ignored" not in err, err
+
+
+# ----------------------------------------------------------------------------- issue 23, second round
+
+def test_simulate_defaults_to_the_stiff_scheme_and_rk4_is_one_flag_away(capsys):
+    """The first run a user types is the stiff scheme's adaptive steps (README, "Command line"); the
+    fixed-step RK4 at 2.5e-5 s is --scheme rk4 (the JSON contract test above runs it)."""
+    code, out, err = run_cli(capsys, "simulate", "--json", "--horizon", "0.05")  # the suite's 1-lane stiff program
+    assert code == 0
+    cfg = json.loads(out)["config"]
+    assert (cfg["scheme"], cfg["dt"], cfg["rtol"], cfg["atol"]) == ("rodas5p", "auto", 1e-7, 1e-9)
+    code, out, err = run_cli(capsys, "simulate", "--json", *FAST)
+    cfg = json.loads(out)["config"]
+    assert code == 0 and (cfg["scheme"], cfg["dt"], cfg["n_steps"]) == ("rk4", 2.5e-5, 2000)
+
+
+def test_a_run_that_compiles_nothing_does_not_say_it_compiles(capsys):
+    """The compile notice is said only while XLA compiles: the second run of the same program in one
+    process compiles nothing (before: "compiling on the first run ..." on every run)."""
+    assert run_cli(capsys, "simulate", *FAST)[0] == 0
+    code, out, err = run_cli(capsys, "simulate", *FAST)
+    assert code == 0 and err.startswith("simulating 0.05 s at dt 2.5e-05 s"), err
+    assert "compil" not in err, err
+
+
+def test_the_compile_notice_is_said_while_a_program_compiles(monkeypatch):
+    """A program the compilation cache does not hold (a fresh constant in it) is said once; the
+    timer is replaced by one that fires at once, so nothing depends on how long XLA takes."""
+    import random
+    import threading
+
+    import jax
+    import jax.numpy as jnp
+
+    from blfdsc_jax import cache
+
+    class AtOnce:
+        def __init__(self, after_s, fn):
+            self.fn, self.daemon = fn, True
+
+        def start(self):
+            self.fn()
+
+        def cancel(self):
+            pass
+
+    monkeypatch.setattr(threading, "Timer", AtOnce)
+    said = []
+    fresh = jax.jit(lambda x: x * random.random() + 1.0)  # a new constant: never in the cache
+    with cache.compile_notice(lambda: said.append(1)):
+        fresh(jnp.ones(3)).block_until_ready()
+        fresh(jnp.ones(3)).block_until_ready()  # in memory now: no compile
+    assert said == [1]
+    with cache.compile_notice(lambda: said.append(2)):
+        fresh(jnp.ones(3)).block_until_ready()
+    assert said == [1]
+
+
+def test_an_unresolved_run_s_json_has_no_raw_verdicts(capsys):
+    """--json of a numerically unresolved run: every controller verdict is null (not a raw true or
+    false), listed in unknown_verdicts; the certificate's own answers stay booleans."""
+    code, out, err = run_cli(capsys, "simulate", *BLOW_UP, "--json")
+    assert code == 0
+    obj = json.loads(out)
+    assert obj["status"] == "numerically_unresolved"
+    verdicts = ["blf_held", "pitch_held", "filter_escaped", "barrier_breached", "k_theta_ok", "cond16", "cond17",
+                "conditions_hold", "conditions_hold_hat"]
+    assert obj["unknown_verdicts"] == verdicts
+    assert all(obj[k] is None for k in verdicts)
+    assert obj["numerically_resolved"] is False and isinstance(obj["finite"], bool)
+    code, out, err = run_cli(capsys, "simulate", *FAST, "--json")  # a resolved run keeps its verdicts
+    obj = json.loads(out)
+    assert obj["blf_held"] is True and obj["pitch_held"] is True
+    assert set(obj["unknown_verdicts"]) <= {"k_theta_ok", "cond16", "cond17", "conditions_hold", "conditions_hold_hat"}
+    assert (obj["conditions_hold"] is None) == (not obj["constants_converged"])
+
+
+def test_plot_figures_are_written_under_a_clearly_temporary_name(capsys, tmp_path, monkeypatch):
+    """Each figure is drawn in memory, written as NAME.tmp<pid> in its folder, then renamed (before:
+    NAME.png.tmp.png, left behind by a failed write); a failed write leaves nothing."""
+    moves, real = [], os.replace
+    monkeypatch.setattr(os, "replace", lambda a, b: (moves.append((str(a), str(b))), real(a, b))[1])
+    figs = tmp_path / "figs"
+    assert run_cli(capsys, "simulate", *FAST, "--plot", str(figs))[0] == 0
+    names = ["fig2a_position.png", "fig2b_attitude.png", "fig3a_filter.png", "fig3b_filter_error.png"]
+    ours = sorted(m for m in moves if m[1].startswith(str(figs)))  # (the compilation cache renames its own)
+    assert ours == sorted((f"{figs / n}.tmp{os.getpid()}", str(figs / n)) for n in names)
+    assert sorted(os.listdir(figs)) == names
+    other = tmp_path / "other"
+
+    def full_disk(a, b):
+        if not str(b).startswith(str(other)):
+            return real(a, b)
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(os, "replace", full_disk)
+    code, out, err = run_cli(capsys, "simulate", *FAST, "--plot", str(other))
+    assert code == 2 and out == ""
+    assert err.strip().splitlines()[-1] == (f"blfdsc: error: --plot: cannot write the figures into {str(other)!r}: "
+                                            "No space left on device"), err
+    assert os.listdir(other) == []  # no temporary file left
+
+
+def test_a_plot_folder_that_cannot_be_written_is_one_line_before_the_run(capsys, monkeypatch):
+    """As root, /proc passes os.access yet takes no file: --plot is tried by writing, before any step."""
+    from blfdsc_jax.sim import rollout as R
+
+    monkeypatch.setattr(R, "rollout", lambda *a, **k: pytest.fail("ran before refusing the --plot folder"))
+    for where, what in (("/proc", "write in"), ("/proc/blfdsc_figs", "create")):
+        code, out, err = run_cli(capsys, "simulate", *FAST, "--plot", where)
+        head = f"blfdsc: error: --plot: cannot {what} directory {where!r}: "
+        assert code == 2 and out == "" and err.strip().startswith(head), err
+        assert err.strip()[len(head):] in ("No such file or directory", "Permission denied"), err  # root, or not

@@ -75,7 +75,8 @@ def test_names_are_checked():
 
 
 def test_cli_sensitivity(capsys):
-    assert main(["simulate", "--horizon", "0.1", "--dt", "2.5e-5", "--sensitivity", "k_zeta", "--json"]) == 0
+    assert main(["simulate", "--scheme", "rk4", "--horizon", "0.1", "--dt", "2.5e-5", "--sensitivity", "k_zeta",
+                 "--json"]) == 0  # RK4's sensitivity program (simulate's default is the stiff scheme)
     out = json.loads(capsys.readouterr().out)
     d = out["sensitivities"]["k_zeta"]
     assert set(d) >= {"final_position_error", "barrier_ratio", "c"}

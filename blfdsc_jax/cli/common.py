@@ -133,7 +133,7 @@ def step_args(p, defaults_from: str = "the scheme's") -> None:
                               STIFF_DT_MAX, STIFF_RTOL)
 
     p.add_argument("--scheme", default=None, metavar="NAME",
-                   help=f"integration scheme: rk4 (the default: classical RK4) or stiff (= {STIFF_ALIAS}, an L-stable "
+                   help=f"integration scheme: rk4 (classical RK4) or stiff (= {STIFF_ALIAS}, an L-stable "
                         f"Rosenbrock method; also {', '.join(s for s in SCHEMES if s != 'rk4')}; default: {defaults_from})")
     p.add_argument("--dt", default=None, metavar="DT|auto",
                    help=f"step in s, or auto: rk4's stiffness-controlled step (rk4 default {DEFAULT_DT:g}) or the stiff "

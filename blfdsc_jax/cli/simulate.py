@@ -20,7 +20,7 @@ def add_parser(sub):
     s.add_argument("--set", action="append", metavar="NAME=VALUE",
                    help="override a parameter (repeatable; blfdsc list params; K_eta=a,b,c sets the three axes)")
     s.add_argument("--horizon", default=None, metavar="T", help=f"simulated time in s (default {DEFAULT_HORIZON:g})")
-    step_args(s, "rk4")
+    step_args(s, "stiff, adaptive; --scheme rk4 is fixed-step RK4 at 2.5e-5 s, the API's default")
     s.add_argument("--dtype", default="float64", choices=("float64", "float32"),
                    help="floating-point precision (default float64; float32 is an opt-in, see README, Precision)")
     s.add_argument("--json", action="store_true", help="print exactly one JSON object on stdout")
@@ -32,11 +32,18 @@ def add_parser(sub):
                         "run (repeatable; K_eta/A_eta move the three axes together; not with --plot)")
 
 
+DEFAULT_SCHEME = "stiff"
+"""simulate's scheme unless --scheme is given: the stiff scheme's adaptive steps, chosen by measurement
+(README, "Command line": the paper case in 1,663 steps, 3.6-4.1 s warm, against 400,000 fixed RK4
+steps and 3.2x that time, or RK4 dt auto's 5.7 s with constants it cannot locate).  ``--scheme rk4``
+is fixed-step RK4 at 2.5e-5 s, the default of the API (:func:`blfdsc_jax.rollout`) and of study files."""
+
+
 def run(args) -> int:
     from ..sim import config as C, rollout as R
 
     horizon = parse_time("horizon", args.horizon, C.DEFAULT_HORIZON)
-    steps = step_options(args)
+    steps = {"scheme": DEFAULT_SCHEME, **step_options(args)}
     record_every = parse_time("record_every", args.record_every, None)
     if record_every is not None and args.plot is None:
         raise UsageError("record_every sets the sampling of the --plot figures: give --plot DIR with it")
@@ -63,25 +70,32 @@ def run(args) -> int:
             raise UsageError(str(e)) from None
     cfg = C.make_config(horizon=horizon, reference=ref, dtype=args.dtype, record=record, record_every=record_every,
                         **steps)
+    plot_dirs = plot_dir(args.plot) if record else []  # before anything runs or is printed
     if not args.json:
         n = ("adaptive steps" if cfg.stiff else "stiffness-controlled RK4 steps") if cfg.auto else \
             f"{cfg.n_steps} {'steps' if cfg.stiff else 'RK4 steps'}"
-        print(f"simulating {horizon:g} s at {cfg.dt_text} ({n}, {args.dtype}); compiling on the first run "
-              "on this machine (~10-30 s), loaded from the compilation cache after that", file=sys.stderr, flush=True)
+        print(f"simulating {horizon:g} s at {cfg.dt_text} ({n}, {args.dtype})", file=sys.stderr, flush=True)
+    from ..cache import compile_notice
     from ..study.progress import Progress, lane_steps_speed, sim_time_speed
 
     units = R.progress_units(cfg)
     speed = sim_time_speed(horizon / units) if cfg.auto or cfg.stiff else lane_steps_speed(cfg.n_steps / units)
     bar = Progress(units, speed, stream=sys.stderr, desc="simulate ", delay=2.0)
-    if sens:
-        if not args.json:
-            print(f"sensitivities: one traced run per direction ({', '.join(sens)}), compiled once; no progress bar",
-                  file=sys.stderr, flush=True)
-        res = R.rollout(values, preset=None, horizon=horizon, reference=ref, dtype=args.dtype,
-                        sensitivities=sens, **steps)
-    else:
-        res = R.rollout(values, preset=None, horizon=horizon, reference=ref, dtype=args.dtype, record=record,
-                        record_every=record_every, progress=lambda done, total: bar.update(done), **steps)
+    say = (lambda: None) if args.json else (lambda: bar.write(COMPILE_NOTICE))
+    try:
+        with compile_notice(say):
+            if sens:
+                if not args.json:
+                    print(f"sensitivities: one traced run per direction ({', '.join(sens)}), compiled once; no "
+                          "progress bar", file=sys.stderr, flush=True)
+                res = R.rollout(values, preset=None, horizon=horizon, reference=ref, dtype=args.dtype,
+                                sensitivities=sens, **steps)
+            else:
+                res = R.rollout(values, preset=None, horizon=horizon, reference=ref, dtype=args.dtype, record=record,
+                                record_every=record_every, progress=lambda done, total: bar.update(done), **steps)
+    except BaseException:
+        remove_dirs(plot_dirs)  # nothing half-made left behind
+        raise
     bar.close()
     changed = changed_parameters(res.params, args.preset)
     plots = []
@@ -90,8 +104,11 @@ def run(args) -> int:
 
         sig = R.trajectory_signals(res)
         event = first_event(res)
-        plots = figures.simulation_figures(res, sig, args.plot, title=run_label(args.preset, ref, changed),
-                                           event=None if event is None else event[1:])
+        try:
+            plots = figures.simulation_figures(res, sig, args.plot, title=run_label(args.preset, ref, changed),
+                                               event=None if event is None else event[1:])
+        except OSError as e:
+            raise UsageError(f"--plot: cannot write the figures into {args.plot!r}: {e.strerror or e}") from None
     if args.json:
         out = result_json(res, changed, args, ref, plots)
         if sens:
@@ -102,6 +119,32 @@ def run(args) -> int:
         if sens:
             print(sensitivities_text(res, sens))
     return 0
+
+
+COMPILE_NOTICE = ("compiling the run's program, the first time on this machine (~10-40 s); later runs load it "
+                  "from the compilation cache")
+"""Said when a compile is actually running (:func:`blfdsc_jax.cache.compile_notice`), not on every run."""
+
+
+def plot_dir(path: str) -> list[str]:
+    """Make the --plot folder (and its parents) before the run, so that one that cannot be made or
+    written is one line naming --plot, not a traceback after the run; returns the folders made."""
+    from ..study.outdir import OutDirError, make_dir
+
+    try:
+        return make_dir(path)
+    except OutDirError as e:
+        raise UsageError(f"--plot: {e}") from None
+
+
+def remove_dirs(made) -> None:
+    """Remove the (still empty) folders :func:`plot_dir` made, innermost first."""
+    import contextlib
+    import os
+
+    for d in reversed(made):
+        with contextlib.suppress(OSError):
+            os.rmdir(d)
 
 
 SENSITIVITY_SHOWN = ("final_position_error", "rms_position_error", "barrier_ratio", "max_abs_pitch", "filter_error",
@@ -161,6 +204,21 @@ def first_event(res) -> tuple[str, str, float] | None:
     return (EVENTS[i][1], EVENTS[i][2], t) if np.isfinite(t) else None
 
 
+RUN_VERDICTS = ("blf_held", "pitch_held", "filter_escaped", "barrier_breached")
+"""The controller's yes/no of a run: unknown when the run is numerically unresolved (its numbers are the
+integration's doing)."""
+CONSTANT_VERDICTS = ("k_theta_ok", "cond16", "cond17", "conditions_hold", "conditions_hold_hat")
+"""The yes/no read from the measured constants: unknown also when they were not located to tolerance."""
+
+
+def unknown_verdicts(res) -> tuple[str, ...]:
+    """The verdicts of ``res`` that cannot be read from it (:data:`RUN_VERDICTS` of an unresolved run,
+    :data:`CONSTANT_VERDICTS` of an unresolved run or of constants not located)."""
+    run = unresolved(res)
+    located = bool(np.asarray(res["constants_converged"]))
+    return (RUN_VERDICTS if run else ()) + (CONSTANT_VERDICTS if run or not located else ())
+
+
 SCALAR_KEYS = ("final_position_error", "rms_position_error", "max_abs_pitch", "max_abs_e_theta", "e_theta0",
                "barrier_ratio", "min_T_zd", "max_norm_T_d", "finite", "t_nonfinite", "filter_escaped",
                "t_filter_escaped", "barrier_breached", "t_barrier_breached")
@@ -175,6 +233,10 @@ def result_json(res, changed, args, ref, plots) -> dict:
         if k.startswith("final_") and k[6:] in STATE_NAMES or k in out:
             continue
         out[k] = jsonable(v)
+    unknown = unknown_verdicts(res)
+    for k in unknown:  # a verdict the run cannot give is null, never a raw true/false
+        out[k] = None
+    out["unknown_verdicts"] = list(unknown)
     out["status"] = STATUS[int(res["status"])]
     out["final_state"] = {n: jsonable(res[f"final_{n}"]) for n in STATE_NAMES}
     event = first_event(res)
@@ -234,10 +296,13 @@ def summary_text(res, ref, preset, changed, plots) -> str:
     f = lambda k, fmt=".4g": format(float(r[k]), fmt)  # noqa: E731
     yes = lambda k: "yes" if bool(r[k]) else "NO"  # noqa: E731  (the certificate's own answers)
     unknown = unresolved(res)
-    verdict = (lambda k: "unknown") if unknown else yes  # a controller verdict: none from unresolved numbers
-    located = bool(r["constants_converged"])
-    # a verdict on the measured constants: none from constants that were not located to tolerance
-    cverdict = verdict if located else (lambda k: "unknown (constants not located)")
+    hidden = unknown_verdicts(res)  # no verdict from unresolved numbers, nor from constants not located
+
+    def verdict(k):
+        if k not in hidden:
+            return yes(k)
+        return "unknown" if unknown else "unknown (constants not located)"
+
     cfg = res.config
     ended, upto = ending_text(res)
     over = parameters_text(changed)
@@ -276,13 +341,13 @@ def summary_text(res, ref, preset, changed, plots) -> str:
         "measured constants (28)-(34)" + upto,
         f"  c = sup|T_d|                  {f('c')} N;  S_x {f('S_x')}, S_y {f('S_y')}, L_z = inf T_zd {f('L_z')} N",
         f"  rho (32), k_theta* (34)       {f('rho')}, {f('k_theta_star')} rad  "
-        f"(k_theta <= k_theta*: {cverdict('k_theta_ok')})",
-        f"  (16) sup|zdd_d| < g           {cverdict('cond16')};  (17) k_zeta < g - eps: {cverdict('cond17')}",
+        f"(k_theta <= k_theta*: {verdict('k_theta_ok')})",
+        f"  (16) sup|zdd_d| < g           {verdict('cond16')};  (17) k_zeta < g - eps: {verdict('cond17')}",
         "gain conditions (46)-(48)" + upto,
         f"  delta_bar, delta_hat          {f('delta_bar')}, {f('delta_hat')}",
         f"  alpha_hat, beta = alpha c     {f('alpha_hat')}, {f('beta')}",
         f"  k_req (delta_bar / delta_hat) {f('k_req')} / {f('k_req_hat')}   margin k_zeta/k_req {f('conditions_margin')} "
-        f"(hold: {cverdict('conditions_hold')}; binding ({int(r['binding'])}))",
+        f"(hold: {verdict('conditions_hold')}; binding ({int(r['binding'])}))",
         f"  eps1 = sup|eta_d''|, eps2 = sup|eta_d'|   {f('eps1')}, {f('eps2')};  sup|eta_tilde| {f('filter_error')} rad",
         f"  (19) residual tau2 - alpha_tau tau1 - 1   {f('eq19_residual')}",
     ]

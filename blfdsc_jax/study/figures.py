@@ -23,12 +23,20 @@ ANGLE_SYMBOLS = (r"\phi", r"\theta", r"\psi")
 
 
 def save_png(fig, path, dpi=130):
-    """Write a PNG atomically (a crash never leaves a half-written figure) and close the figure."""
+    """Write a PNG atomically and close the figure: drawn in memory, then written under the
+    temporary name ``PATH.tmp<pid>`` in the same folder and renamed (:func:`~.outdir.atomic_write`),
+    so a crash never leaves a half-written figure, and a failed write leaves no temporary file."""
+    import io
+
+    from .outdir import atomic_write
+
+    buf = io.BytesIO()
+    try:
+        fig.savefig(buf, format="png", dpi=dpi, bbox_inches="tight")
+    finally:
+        plt.close(fig)
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    tmp = path + ".tmp.png"
-    fig.savefig(tmp, dpi=dpi, bbox_inches="tight")
-    plt.close(fig)
-    os.replace(tmp, path)
+    atomic_write(path, buf.getvalue())
     return path
 
 
