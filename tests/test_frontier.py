@@ -145,6 +145,25 @@ def test_frontier_matches_the_independent_reference(escape_frontier):
     assert max(lo, r["lo"]) <= min(hi, r["hi"]), (lo, hi, r["lo"], r["hi"])
 
 
+def test_the_readme_states_the_bracket_the_frontier_finds(escape_frontier):
+    """README's frontier example gives the boundary its command found (scan 9, 8 bisections): this
+    run of the same search (scan 5, fewer rollouts) must find an overlapping bracket, each within
+    its tolerance (before: the README said "k_ζ ≈ 1.9", outside both)."""
+    import re
+
+    readme = open(os.path.join(os.path.dirname(os.path.dirname(__file__)), "README.md"), encoding="utf-8").read()
+    cmd = "`blfdsc frontier --along k_zeta=0.5:4 --set theta0=0 --horizon 2 --scheme stiff`"
+    said = re.search(re.escape(cmd) + r' finds the\s+filter-escape boundary of the paper gains: "boundary k_zeta in '
+                     r'\[([0-9.]+), ([0-9.]+)\]" over 2 s', readme)
+    assert said, "README's frontier example"
+    lo, hi = float(said.group(1)), float(said.group(2))
+    _, ds = escape_frontier
+    ours = ds.isel(crossing=0)
+    a, b = float(ours["frontier_lo"]), float(ours["frontier_hi"])
+    assert hi - lo <= 1e-3 * max(1.0, hi) and b - a <= 1e-3 * max(1.0, b)
+    assert max(lo, a) <= min(hi, b), (lo, hi, a, b)
+
+
 def test_frontier_resumes_from_its_state(escape_frontier, tmp_path):
     """A finished frontier rerun does no rollout; with frontier.nc gone it is rebuilt from state.npz."""
     out, ds = escape_frontier

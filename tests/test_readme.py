@@ -4,7 +4,9 @@ The blocks are found by their fence language, not by their text, so the READMEs 
 freely:
 
 * ```python blocks: each runs in a fresh interpreter (cwd a temporary directory, this checkout
-  first on ``sys.path``) and must exit 0.  A slow snippet should use a short horizon itself.
+  first on ``sys.path``) and must exit 0.  A slow snippet should use a short horizon itself.  A
+  ``print(...)`` line with a comment says what it prints: ``print(x.shape)  # (2, 3)``, or
+  ``# (2, 3): why`` (the output, then ``: `` and words); the output must be exactly that.
 * ```toml blocks: each is written to a file and run as
   ``blfdsc sweep FILE --horizon 0.05 --chunk 8 --out TMP --quiet`` (the CLI's ``main``); must exit 0.
 * ``blfdsc ...`` command lines, in ```bash blocks and in inline code spans (e.g. `srun ... blfdsc
@@ -142,9 +144,49 @@ def _env():
     return dict(os.environ, PYTHONPATH=REPO + os.pathsep + os.environ.get("PYTHONPATH", ""))
 
 
+PRINTS = re.compile(r"^(\s*)print\((.*)\)\s+#\s*(.*?)\s*$")
+"""A snippet's ``print(ARGS)  # OUTPUT`` or ``# OUTPUT: words`` line."""
+EXPECT = (
+    "def _readme_prints(where, show, want):\n"
+    "    import contextlib, io\n"
+    "    buf = io.StringIO()\n"
+    "    with contextlib.redirect_stdout(buf):\n"
+    "        show()\n"
+    "    got = buf.getvalue().rstrip('\\n')\n"
+    "    print(got)\n"
+    "    assert got == want, f'{where}: prints {got!r}, its comment says {want!r}'\n")
+
+
+def _checked_prints(where: str, code: str) -> tuple[str, int]:
+    """The snippet with every commented ``print`` checked against its comment (:data:`PRINTS`); the
+    number of prints checked."""
+    path, fence = where.rsplit(":", 1)
+    lines, n = [], 0
+    for i, line in enumerate(code.splitlines()):
+        m = PRINTS.match(line)
+        if m:
+            indent, args, comment = m.groups()
+            at = f"{path}:{int(fence) + 1 + i}"  # the line in the README (the block starts after its fence)
+            line = f"{indent}_readme_prints({at!r}, lambda: print({args}), {comment.split(': ', 1)[0]!r})"
+            n += 1
+        lines.append(line)
+    return EXPECT + "\n".join(lines) + "\n", n
+
+
+def test_a_commented_print_is_checked():
+    code, n = _checked_prints("README.md:10", "import numpy as np\nprint(np.zeros((2, 3)).shape)  # (2, 3): a shape\n")
+    assert n == 1
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0 and proc.stdout == "(2, 3)\n", proc.stderr
+    code, _ = _checked_prints("README.md:10", "print(1 + 1)  # 3\n")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert proc.returncode != 0 and "README.md:11: prints '2', its comment says '3'" in proc.stderr, proc.stderr
+
+
 @pytest.mark.parametrize("where,code", _blocks("python"), ids=[w for w, _ in _blocks("python")])
 def test_python_snippet_runs(where, code, tmp_path):
     env = _env()
+    code, _ = _checked_prints(where, code)
     proc = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, env=env, capture_output=True, text=True,
                           timeout=600)
     assert proc.returncode == 0, f"{where}:\n{proc.stderr[-3000:]}"
@@ -211,3 +253,13 @@ def test_study_script_never_replaces_a_file_it_did_not_write(path, tmp_path):
     err = proc.stderr.strip().splitlines()
     assert proc.returncode == 2 and len(err) == 1 and "error:" in err[0], proc.stderr[-2000:]
     assert (out / name).read_text() == "my notes" and sorted(os.listdir(out)) == [name]
+
+
+def test_the_readme_says_trajectories_are_recorded_with_every_step_choice():
+    """It said "Trajectories (record, --plot) need a fixed dt", but dt = "auto" and the stiff scheme
+    record too (tests/test_auto_dt.py and tests/test_stiff.py record with them); the README's own
+    `blfdsc simulate --preset paper --plot out/` runs the stiff scheme's adaptive steps."""
+    text = " ".join(open(READMES[0], encoding="utf-8").read().split())
+    assert "need a fixed dt" not in text
+    assert "Trajectories (`record`, `--plot`) work with it as with a fixed step" in text
+    assert "Every scheme and step records" in text
