@@ -146,16 +146,17 @@ def test_frontier_matches_the_independent_reference(escape_frontier):
 
 
 def test_the_readme_states_the_bracket_the_frontier_finds(escape_frontier):
-    """README's frontier example gives the boundary its command found (scan 9, 8 bisections): this
+    """The docs' frontier example (docs/guide/frontiers.md) gives the boundary its command found (scan 9, 8 bisections): this
     run of the same search (scan 5, fewer rollouts) must find an overlapping bracket, each within
     its tolerance (before: the README said "k_ζ ≈ 1.9", outside both)."""
     import re
 
-    readme = open(os.path.join(os.path.dirname(os.path.dirname(__file__)), "README.md"), encoding="utf-8").read()
+    readme = open(os.path.join(os.path.dirname(os.path.dirname(__file__)), "docs", "guide", "frontiers.md"),
+                  encoding="utf-8").read()
     cmd = "`blfdsc frontier --along k_zeta=0.5:4 --set theta0=0 --horizon 2 --scheme stiff`"
     said = re.search(re.escape(cmd) + r' finds the\s+filter-escape boundary of the paper gains: "boundary k_zeta in '
                      r'\[([0-9.]+), ([0-9.]+)\]" over 2 s', readme)
-    assert said, "README's frontier example"
+    assert said, "the docs' frontier example"
     lo, hi = float(said.group(1)), float(said.group(2))
     _, ds = escape_frontier
     ours = ds.isel(crossing=0)
