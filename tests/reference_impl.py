@@ -39,7 +39,8 @@ E_Z = np.array([0.0, 0.0, 1.0])
 #: Section 6 of the paper; alpha_tau is not printed there (MODEL.md: 1.0 assumed).
 PAPER = dict(mass=0.468, Ixx=4.856e-3, Iyy=4.856e-3, Izz=8.801e-3, k_zeta=10.0, alpha_zeta=1.0,
              gamma_zeta=1.0, K_eta=20.0, A_eta=50.0, tau1=1e-4, tau2=1e-3, alpha_tau=1.0,
-             k_theta=1.3, theta0=1.2, phi0=0.0, psi0=0.0, x0=0.0, y0=0.0, z0=0.0)
+             k_theta=1.3, theta0=1.2, phi0=0.0, psi0=0.0, x0=0.0, y0=0.0, z0=0.0,
+             xdot0=0.0, ydot0=0.0, zdot0=0.0, phidot0=0.0, thetadot0=0.0, psidot0=0.0)
 #: Plant parameters beyond the paper (MODEL.md).  ``None`` (the default) means "the nominal value":
 #: plant_mass = mass, plant_Ixx = Ixx, ... of the same parameter set, so they are not in PAPER.
 PLANT_NOMINAL = dict(plant_mass="mass", plant_Ixx="Ixx", plant_Iyy="Iyy", plant_Izz="Izz")
@@ -298,12 +299,15 @@ def controller_torque(t, y, params, reference):
 
 
 def initial_state(params, reference="involute"):
-    """zeta(0) = (x0,y0,z0), zeta'(0) = 0, e_f(0) = 0, eta(0) = (phi0,theta0,psi0), omega(0) = 0,
-    eta_c(0) = eta_d(0) (from the state at t = 0), eta_c'(0) = 0 (MODEL.md decision for (18))."""
+    """zeta(0) = (x0,y0,z0), zeta'(0) = (xdot0,ydot0,zdot0), e_f(0) = 0, eta(0) = (phi0,theta0,psi0),
+    omega(0) = J(eta(0)) (phidot0,thetadot0,psidot0) (the given Euler rates as body rates; 0 by
+    default), eta_c(0) = eta_d(0) (from the state at t = 0), eta_c'(0) = 0 (MODEL.md decision for (18))."""
     p = _as_params(params)
     zeta0, eta0, z = np.array([p.x0, p.y0, p.z0]), np.array([p.phi0, p.theta0, p.psi0]), np.zeros(3)
-    eta_d0 = _position_loop(p, reference, 0.0, zeta0, z, z)["eta_d"]
-    return np.concatenate([zeta0, z, z, eta0, z, eta_d0, z])
+    v0 = np.array([p.xdot0, p.ydot0, p.zdot0])
+    omega0 = J_matrix(eta0) @ np.array([p.phidot0, p.thetadot0, p.psidot0])
+    eta_d0 = _position_loop(p, reference, 0.0, zeta0, v0, z)["eta_d"]
+    return np.concatenate([zeta0, v0, z, eta0, omega0, eta_d0, z])
 
 
 def reference_rollout(params, reference="involute", horizon=10.0, t_eval=None, method="Radau",

@@ -91,3 +91,26 @@ def test_filter_escape_time_matches_reference(escape_reference):
     assert bool(j["filter_escaped"]) and bj.STATUS[int(j["status"])] == "filter_escaped"
     # detected at the first step point past the blow-up: within two steps of the reference's time
     assert abs(float(j["t_filter_escaped"]) - escape_reference) <= 2 * 2.5e-5
+
+
+def test_initial_velocities_and_rates_match_reference():
+    """Initial velocities and Euler rates (xdot0 ... psidot0) against the reference, which integrates
+    body rates and starts from omega(0) = J(eta(0)) eta_dot(0): another formulation of the same
+    initial state.  The stiff scheme at its defaults over 2 s (the paper case's 1-lane program);
+    the same 1e-6 as the cases above, while the rates move the final position by 5 cm (measured)."""
+    params = dict(ref.PAPER, theta0=0.3, xdot0=0.5, ydot0=-0.4, zdot0=0.2, phidot0=0.3, thetadot0=-0.5,
+                  psidot0=0.2)
+    r = ref.reference_rollout(params, "involute", 2.0, t_eval=np.array([0.0, 2.0]), method="LSODA", rtol=1e-10,
+                              atol=1e-10)
+    assert r["success"] and r["status"] == "ok"
+    j = bj.rollout(params, preset="paper", horizon=2.0, scheme="stiff")
+    at_rest = bj.rollout(dict(params, **{n: 0.0 for n in ("xdot0", "ydot0", "zdot0", "phidot0", "thetadot0",
+                                                          "psidot0")}), preset="paper", horizon=2.0, scheme="stiff")
+    assert np.abs(at_rest["final_zeta"] - j["final_zeta"]).max() > 1e-2  # the rates are not ignored
+    assert bool(j["numerically_resolved"])
+    np.testing.assert_allclose(j["final_zeta"], r["zeta"][-1], rtol=0, atol=1e-6)
+    np.testing.assert_allclose(j["final_zeta_dot"], r["zeta_dot"][-1], rtol=0, atol=1e-5)
+    np.testing.assert_allclose(j["final_eta"], r["eta"][-1], rtol=0, atol=1e-6)
+    np.testing.assert_allclose(j["final_eta_dot"], r["eta_dot"][-1], rtol=0, atol=1e-5)
+    # the barrier's initial constraint reads the angles only: |e_theta(0)| is the same at rest
+    assert float(j["e_theta0"]) == float(at_rest["e_theta0"])

@@ -158,11 +158,15 @@ def desired_attitude_rates(t, x: State, p, ref):
 
 
 def initial_state(p, ref, t0=0.0) -> State:
-    """x(0): ζ(0) = (x0, y0, z0), ζ̇ = e_f = η̇ = η̇_c = 0, η(0) = (φ0, θ0, ψ0), η_c(0) = η_d(0)."""
+    """x(0): ζ(0) = (x0, y0, z0), ζ̇(0) = (xdot0, ydot0, zdot0), η(0) = (φ0, θ0, ψ0),
+    η̇(0) = (phidot0, thetadot0, psidot0) (Euler rates; all rates 0 by default: at rest), e_f(0) = 0,
+    η_c(0) = η_d(0), η̇_c(0) = 0 (README, "Reading the paper", 3)."""
     i = p.init
     dtype = jnp.result_type(i.theta0)
     zero = jnp.zeros(3, dtype)
     zeta = jnp.stack([i.x0, i.y0, i.z0])
+    zeta_dot = jnp.stack([i.xdot0, i.ydot0, i.zdot0])
     eta = jnp.stack([i.phi0, i.theta0, i.psi0])
-    eta_d0 = stack(desired_attitude(jnp.asarray(t0, dtype), zeta, zero, zero, p, ref))
-    return State(zeta, zero, zero, eta, zero, eta_d0, zero)
+    eta_dot = jnp.stack([i.phidot0, i.thetadot0, i.psidot0])
+    eta_d0 = stack(desired_attitude(jnp.asarray(t0, dtype), zeta, zeta_dot, zero, p, ref))
+    return State(zeta, zeta_dot, zero, eta, eta_dot, eta_d0, zero)

@@ -53,7 +53,8 @@ class Gains(NamedTuple):
 
 
 class Initial(NamedTuple):
-    """Initial pose; velocities, e_f and η̇_c start at zero, η_c(0) = η_d(0) (README, "Reading the paper", 3)."""
+    """Initial pose and rates: ζ(0), η(0), ζ̇(0), η̇(0) (the rates default to rest); e_f and η̇_c
+    start at zero, η_c(0) = η_d(0) (README, "Reading the paper", 3)."""
 
     x0: Any  # () m
     y0: Any  # () m
@@ -61,6 +62,12 @@ class Initial(NamedTuple):
     phi0: Any  # () rad
     theta0: Any  # () rad
     psi0: Any  # () rad
+    xdot0: Any  # () m/s, inertial frame
+    ydot0: Any  # () m/s
+    zdot0: Any  # () m/s
+    phidot0: Any  # () rad/s, Euler rates (not body rates)
+    thetadot0: Any  # () rad/s
+    psidot0: Any  # () rad/s
 
 
 class Plant(NamedTuple):
@@ -124,6 +131,12 @@ INFO: dict[str, tuple[str, str, str]] = {
     "phi0": ("φ(0)", "initial roll", "rad"),
     "theta0": ("θ(0)", "initial pitch", "rad"),
     "psi0": ("ψ(0)", "initial yaw", "rad"),
+    "xdot0": ("ẋ(0)", "initial velocity ζ̇(0), x (inertial frame)", "m/s"),
+    "ydot0": ("ẏ(0)", "initial velocity ζ̇(0), y", "m/s"),
+    "zdot0": ("ż(0)", "initial velocity ζ̇(0), z (up)", "m/s"),
+    "phidot0": ("φ̇(0)", "initial roll rate (Euler rate, η̇(0))", "rad/s"),
+    "thetadot0": ("θ̇(0)", "initial pitch rate (Euler rate)", "rad/s"),
+    "psidot0": ("ψ̇(0)", "initial yaw rate (Euler rate)", "rad/s"),
     "plant_mass": ("m_p", "the plant's mass (default: mass; the controller keeps using mass)", "kg"),
     "plant_Ixx": ("I_p,xx", "the plant's inertia about body x (default: Ixx)", "kg m^2"),
     "plant_Iyy": ("I_p,yy", "the plant's inertia about body y (default: Iyy)", "kg m^2"),
@@ -202,13 +215,14 @@ DEFAULTS: dict[str, Any] = {
     # example's barrier holds (|e_θ(0)| ≈ 0.58 < 1.3); (34) would give k_θ* ≈ 0.10.
     "alpha_tau": 1.0,
     "k_theta": 1.3,
-    # Initial conditions default to zero
+    # Initial conditions default to zero: the vehicle starts at rest
     "x0": 0.0,
     "y0": 0.0,
     "z0": 0.0,
     "phi0": 0.0,
     "theta0": 0.0,
     "psi0": 0.0,
+    **{n: 0.0 for n in ("xdot0", "ydot0", "zdot0", "phidot0", "thetadot0", "psidot0")},
     # The plant is the controller's model unless told otherwise (NOMINAL_OF); no disturbances
     "plant_mass": None,
     "plant_Ixx": None,
@@ -216,7 +230,7 @@ DEFAULTS: dict[str, Any] = {
     "plant_Izz": None,
     **{n: 0.0 for n in DISTURBANCE_NAMES},
 }
-"""Defaults for every canonical name: the paper's Section 6 values, initial pose zero, the plant
+"""Defaults for every canonical name: the paper's Section 6 values, initial pose and rates zero, the plant
 equal to the controller's model (None: the nominal value of :data:`NOMINAL_OF`), no disturbance."""
 
 PRESETS: dict[str, dict[str, Any]] = {
