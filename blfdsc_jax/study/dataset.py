@@ -43,8 +43,12 @@ def assemble(st: Study, out_dir: str, parts, cfg, flat, devices=None, order=None
         inv[order] = np.arange(len(order))
         data = {k: v[inv] for k, v in data.items()}
     shape = st.shape
-    dims = [a.name for a in st.axes]
+    dims = [a.name for a in st.axes] + (["sample"] if st.sample is not None else [])
     coords = {a.name: (a.name, a.values, {**V.attributes(a.name), "spec": a.spec}) for a in st.axes}
+    if st.sample is not None:  # the sample index, each sampled parameter's values along it (study.montecarlo)
+        from .montecarlo import sample_coords
+
+        coords.update(sample_coords(st))
     ds = xr.Dataset(coords=coords)
     for k, v in data.items():
         vec = v.ndim == 2
@@ -73,16 +77,24 @@ def assemble(st: Study, out_dir: str, parts, cfg, flat, devices=None, order=None
         "certificate_tol": CERTIFICATE_TOL, "status_codes": " ".join(STATUS),
         "state_names": " ".join(STATE_NAMES),
         "fixed_parameters": json.dumps({k: np.asarray(v).tolist() for k, v in
-                                        P.resolve(st.sets, preset=st.preset).items() if k not in dims}),
+                                        P.resolve(st.sets, preset=st.preset).items()
+                                        if k not in dims and k not in (st.sample.params if st.sample else ())}),
         **(identity or {}),
     }
     if cfg.auto:
         ds.attrs["dt_max"] = float(cfg.dt_max)
     if cfg.stiff:
         ds.attrs.update(rtol=float(cfg.rtol), atol=float(cfg.atol), sample_dt=float(cfg.sample_dt))
+    summary = None
+    if st.sample is not None:  # the design and the probabilities in the attributes, and in summary.json
+        from .montecarlo import attach_summary
+
+        summary = attach_summary(ds, st)
     if write:
         atomic_write(os.path.join(out_dir, "results.nc"), bytes(ds.to_netcdf(engine="scipy", format="NETCDF3_64BIT")),
                      record=record)
+        if summary is not None:
+            atomic_write(os.path.join(out_dir, "summary.json"), summary, record=record)
     return ds
 
 

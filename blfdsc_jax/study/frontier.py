@@ -167,6 +167,9 @@ def check_frontier(fs: FrontierSpec) -> None:
         raise StudyError(f"along: unknown parameter {fs.along!r}; known: {', '.join(P.CANONICAL_NAMES)}")
     if fs.along in P.VECTOR_NAMES:
         raise StudyError(f"along: {fs.along} has one value per axis; search a scalar parameter")
+    if fs.study.sample is not None:
+        raise StudyError("sample: a frontier searches along one parameter over a grid, not over sampled points; "
+                         "run the study with blfdsc sweep (or remove its [sample] table)")
     if any(a.name == fs.along for a in fs.study.axes) or fs.along in fs.study.sets:
         raise StudyError(f"along: {fs.along} is also an axis or fixed with --set")
     for name, v in (("lo", fs.lo), ("hi", fs.hi)):

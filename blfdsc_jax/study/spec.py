@@ -1,7 +1,8 @@
 """The study specification: a TOML file or CLI options → a validated :class:`Study` and its grid.
 
 A study is a grid over any canonical parameters (axes, in the order given) with the other
-parameters fixed, plus the simulation settings and the heatmaps to draw.  Everything a study can
+parameters fixed, plus the simulation settings and the heatmaps to draw; a ``[sample]`` table adds
+a Monte-Carlo design, the same n sampled points in every grid cell (:mod:`.sampling`).  Everything a study can
 get wrong is checked here (:func:`check_study`), before anything is simulated or written.
 Invalid cells (the rules of ``blfdsc list params``) are not errors: :func:`invalid_reasons` masks
 them with their reason.
@@ -21,6 +22,7 @@ import numpy as np
 from ..model import params as P
 from ..model.references import REFERENCES
 from ..sim import rollout as R
+from . import sampling as SM
 from . import variables as V
 from .views import PlotError, study_plots
 
@@ -32,7 +34,8 @@ MEMORY_BUDGET = 8 * 2 ** 30
 """Largest memory a chunk may plan for (8 GiB): chunk ≤ MEMORY_BUDGET / BYTES_PER_LANE lanes."""
 DEFAULT_CHUNK = 1024
 STUDY_KEYS = ("title", "description", "preset", "reference", "horizon", "scheme", "dt", "dt_max", "rtol", "atol",
-              "sample_dt", "dtype", "chunk", "check_every", "sensitivities", "set", "axes", "heatmap", "frontier")
+              "sample_dt", "dtype", "chunk", "check_every", "sensitivities", "set", "axes", "heatmap", "frontier",
+              "sample")
 HEATMAP_KEYS = ("x", "y", "at", "reduce", "metrics", "largest", "require")
 FRONTIER_KEYS = ("along", "range", "outcome", "tol", "scan")
 """Keys of a study's ``[frontier]`` table (``blfdsc frontier``: :mod:`blfdsc_jax.study.frontier`)."""
@@ -77,14 +80,17 @@ class Study:
     heatmaps: list = field(default_factory=list)
     frontier: dict = field(default_factory=dict)  # the [frontier] table, for blfdsc frontier
     sensitivities: tuple = ()  # parameter names: d_<metric>_d_<name> in the dataset (sim.sensitivity)
+    sample: SM.SampleSpec | None = None  # the [sample] table: a Monte-Carlo design (study.sampling)
 
     @property
     def shape(self) -> tuple[int, ...]:
-        return tuple(len(a.values) for a in self.axes)
+        """The dataset's shape: the axes, then the design's points (``sample``) if the study samples."""
+        return tuple(len(a.values) for a in self.axes) + ((self.sample.size,) if self.sample is not None else ())
 
     @property
     def n_cells(self) -> int:
-        return int(np.prod(self.shape)) if self.axes else 1
+        """Runs of the study: grid cells times sampled points."""
+        return int(np.prod(self.shape)) if self.shape else 1
 
     @property
     def axis_values(self) -> dict[str, np.ndarray]:
@@ -95,6 +101,9 @@ class Study:
         """The title, else one built from the axes (``k_zeta x theta0 sweep``), else the name."""
         if self.title:
             return self.title
+        if self.sample is not None:
+            grid = f" at each {' x '.join(a.name for a in self.axes)}" if self.axes else ""
+            return f"Monte-Carlo over {', '.join(self.sample.params)}{grid}"
         return (" x ".join(a.name for a in self.axes) + " sweep") if self.axes else self.name
 
     def sim_config(self):
@@ -117,6 +126,8 @@ class Study:
             out.update(rtol=cfg.rtol, atol=cfg.atol, sample_dt=cfg.sample_dt)
         if self.sensitivities:  # only when asked: the fingerprints of existing sweeps stay as they were
             out["sensitivities"] = list(self.sensitivities)
+        if self.sample is not None:  # the design and a hash of its points (another scipy: another study)
+            out["sample"] = {**self.sample.to_json(), "values_sha256": self.sample.design().sha256}
         return out
 
     @property
@@ -307,6 +318,8 @@ def study_from_dict(raw: Mapping[str, Any], name: str = "study", where: str = "s
         if k not in FRONTIER_KEYS:
             raise StudyError(f"{where}: unknown frontier key {k!r}; allowed: {', '.join(FRONTIER_KEYS)}")
     st.frontier = dict(fr)
+    if "sample" in raw:
+        st.sample = SM.parse_sample_table(raw["sample"], where)
     return st
 
 
@@ -401,6 +414,7 @@ def check_study(st: Study) -> None:
     for a in st.axes:
         if a.name in st.sets:
             raise StudyError(f"{a.name} is both an axis and fixed in [set]")
+    SM.check_sample(st)
     if st.reference not in REFERENCES:
         raise StudyError(f"reference must be one of {', '.join(REFERENCES)}, got {st.reference!r}")
     if st.dtype not in ("float64", "float32"):
@@ -420,8 +434,11 @@ def check_study(st: Study) -> None:
                          f"at most {MAX_CHUNKS} are allowed: raise --chunk or coarsen the grid")
     if st.heatmaps and not st.axes:
         raise StudyError("heatmap: the study has no [axes] to draw")
+    axes = st.axis_values
+    if st.sample is not None and st.heatmaps:  # an entry's maps reduce the samples (e.g. reduce = "mean")
+        axes = {**axes, "sample": np.arange(st.sample.size, dtype=float)}
     try:
-        plots = study_plots(st.heatmaps, st.axis_values)
+        plots = study_plots(st.heatmaps, axes)
     except PlotError as e:
         raise StudyError(str(e)) from None
     for _, view in plots:  # a derivative is a variable of the results only when the study asks for it
@@ -454,11 +471,19 @@ def check_cells(st: Study, flat: Mapping[str, np.ndarray], reasons: np.ndarray) 
 # ----------------------------------------------------------------------------- grid
 
 def grid_values(st: Study) -> dict[str, np.ndarray]:
-    """Flat canonical arrays (leading axis = cells, C order over the axes) for every parameter."""
+    """Flat canonical arrays (leading axis = cells, C order over the axes, then the sampled points)
+    for every parameter."""
     mesh = np.meshgrid(*[a.values for a in st.axes], indexing="ij") if st.axes else []
     values: dict[str, Any] = dict(st.sets)
     for a, m in zip(st.axes, mesh):
         values[a.name] = m.reshape(-1)
+    if st.sample is not None:  # every grid cell runs the same points (common random numbers), sample last
+        design = st.sample.design()
+        n_grid = int(np.prod([len(a.values) for a in st.axes])) if st.axes else 1
+        for a in st.axes:
+            values[a.name] = np.repeat(values[a.name], st.sample.size)
+        for name, v in design.values.items():
+            values[name] = np.tile(v, n_grid)
     res = P.broadcast(P.resolve(values, preset=st.preset))
     n = st.n_cells
     out = {}
