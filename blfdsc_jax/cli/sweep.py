@@ -21,6 +21,9 @@ def add_parser(sub):
     s.add_argument("--distributed", action="store_true",
                    help="call jax.distributed.initialize() first: every process of the job runs its share of the "
                         "chunks into the shared --out (README, Scaling out)")
+    from .sampling import add_sample_args
+
+    add_sample_args(s)  # --sample, --samples, --sample-method, --seed, --indices
 
 
 def study_args(s, what: str) -> None:
@@ -138,18 +141,26 @@ def run(args) -> int:
     n_devices = setup_devices(args)
     report, out = E.RunReport(), None
     try:
-        st = build_study(args)
+        from .sampling import apply_sample_args
+
+        # --sample alone is a study of its own, not studies/default.toml's grid with samples
+        st = apply_sample_args(build_study(args, None if args.sample else DEFAULT_STUDY), args)
         plan = E.plan_study(st)  # every check (also: some cell is valid) before anything is printed or written
         out = args.out or os.path.join("out", st.name)
         make_out_dir(out)  # before anything runs or is printed
         if not args.quiet:
-            print(f"sweep {st.name}: {st.n_cells} cells ({' x '.join(f'{a.name}[{len(a.values)}]' for a in st.axes) or 'one cell'}), "
+            dims = [f"{a.name}[{len(a.values)}]" for a in st.axes] + ([f"sample[{st.sample.size}]"] if st.sample else [])
+            print(f"sweep {st.name}: {st.n_cells} {'runs' if st.sample else 'cells'} ({' x '.join(dims) or 'one cell'}), "
                   f"{st.horizon:g} s at {st.dt_text}, {st.dtype}, chunks of {min(st.chunk, st.n_cells)} lanes "
                   f"on {device_text(n_devices)} -> {out}",
                   file=sys.stderr, flush=True)
             for a in st.axes:
                 if a.note:
                     print(f"note: {a.note}", file=sys.stderr)
+            if st.sample is not None:
+                from .sampling import opening
+
+                print(f"sample: {opening(st)}", file=sys.stderr)
         ds = E.run_study(st, out, force=args.force, progress=not args.quiet, devices=n_devices, plan=plan,
                          report=report)
     except S.StudyError as e:
@@ -175,6 +186,12 @@ def summary(ds, st, out: str, report) -> list[str]:
     results = os.path.join(out, "results.nc")
     lines = [f"wrote {results} and the heatmaps in {os.path.join(out, 'heatmaps')}/" if st.axes else
              f"wrote {results} (one cell and no axes: no heatmaps)"]
+    if st.sample is not None:  # a sampled study: summary.json, its figures, the probabilities
+        from ..study.montecarlo import closing_lines
+
+        lines[0] = (f"wrote {results}, {os.path.join(out, 'summary.json')} and the figures in "
+                    f"{os.path.join(out, 'plots')}/" + (f" and {os.path.join(out, 'heatmaps')}/" if st.axes else ""))
+        lines += closing_lines(ds, out)
     status = np.asarray(ds["status"].values)
     lines.append("cells: " + ", ".join(f"{name} {int((status == i).sum())}" for i, name in enumerate(STATUS)
                                        if (status == i).any()))

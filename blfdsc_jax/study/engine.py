@@ -64,7 +64,8 @@ def _default_heatmaps(axes_json: str) -> frozenset:
 
 
 SWEEP_LAYOUT = Layout("sweep", "study.json", files=("results.nc", "order.npy"),
-                      dirs={"chunks": ("chunk_NNNNN.npz",), "heatmaps": ("*.png",)}, manifest="manifest.json",
+                      dirs={"chunks": ("chunk_NNNNN.npz",), "heatmaps": ("*.png",), "plots": ("*.png",)},
+                      manifest="manifest.json",
                       writes=_sweep_writes)
 """Everything a sweep writes into its output directory: ``--force`` removes the files it recorded in
 manifest.json (in a directory older than that record: the exact names of :func:`_sweep_writes`)."""
@@ -176,7 +177,12 @@ def run_study(st: Study, out_dir: str, *, force: bool = False, progress: bool = 
     ds = assemble(st, out_dir, [parts[c] for c in range(runner.n)], plan.cfg, plan.flat, devs, order,
                   write=pi == 0, identity=store.identity, record=manifest)
     t = _lap(report, "write", t)
-    if heatmaps and pi == 0:
+    if heatmaps and pi == 0 and st.sample is not None:  # a sampled study's figures (and its grid's maps)
+        from . import mc_plots
+
+        mc_plots.study_figures(ds, out_dir, st, write=manifest.write)
+        _lap(report, "heatmaps", t)
+    elif heatmaps and pi == 0:
         from . import heatmaps as H  # matplotlib only when drawing
 
         H.study_heatmaps(ds, os.path.join(out_dir, "heatmaps"), st, write=manifest.write)
