@@ -238,3 +238,29 @@ def test_runs_go_in_padded_chunks_of_one_lane_count(monkeypatch):
     code = np.round(10 * values + 100 * np.array([0.0, 0.15, 0.3])[cells]).astype(int)
     np.testing.assert_array_equal(status, np.where(code % 2 == 0, OK, ESC))
     np.testing.assert_array_equal(holds, code % 2 == 0)
+
+
+def test_a_sampled_probability_agrees_with_the_frontier(escape_frontier, tmp_path, capsys):
+    """A known answer for a Monte-Carlo design: with k_zeta ~ uniform(0.5, 4) (theta0 = 0, 2 s, stiff
+    scheme, chunks of 5 lanes: the frontier's own program), the run is ok exactly above the filter-
+    escape boundary k* the frontier located, so P(ok) = (4 - k*)/3.5.  Every sample must fall on its
+    side of the bracket, and the Clopper-Pearson interval must hold the true probability."""
+    import json
+
+    _, ds = escape_frontier
+    first = ds.isel(crossing=0)
+    lo, hi = float(first["frontier_lo"]), float(first["frontier_hi"])
+    out = tmp_path / "mc"
+    code = main(["sweep", "--sample", "k_zeta=uniform:0.5:4", "--set", "theta0=0", "--horizon", "2", "--scheme",
+                 "stiff", "--samples", "16", "--seed", "5", "--chunk", "5", "--quiet", "--out", str(out)])
+    assert code == 0, capsys.readouterr().err
+    res = bj.load_results(str(out))
+    k, status = res["k_zeta"].values, res["status"].values
+    assert np.all(status[k > hi] == OK) and np.all(status[k < lo] == ESC)
+    assert not np.any((k >= lo) & (k <= hi))  # no sample inside the (1e-3 wide) bracket: every one is decided
+    cell = json.loads((out / "summary.json").read_text())["cells"][0]
+    ok = cell["status"]["ok"]
+    assert ok["of"] == 16 and ok["count"] == int((k > hi).sum())
+    p_lo, p_hi = (4 - hi) / 3.5, (4 - lo) / 3.5  # the true P(ok), to the bracket's width
+    assert ok["ci95"][0] <= p_lo and p_hi <= ok["ci95"][1], (ok, p_lo, p_hi)
+    capsys.readouterr()

@@ -16,7 +16,8 @@ freely:
   is the toml blocks' and the example files' job), and so are ``plot`` lines (they need results)
   and ``--version``/``--help``.
 * the example study files ``studies/*.toml``: each runs as ``blfdsc sweep FILE --horizon 0.01
-  --chunk 8 --out TMP --quiet``; studies/default.toml is also what README's first command runs.
+  --chunk 8 --out TMP --quiet`` (a sampled study with ``--samples 8``); studies/default.toml is also
+  what README's first command runs.
 
 Other shell lines (pip, pytest, python benchmarks/...) are not checked.
 """
@@ -170,7 +171,8 @@ EXAMPLES = sorted(glob.glob(os.path.join(REPO, "studies", "*.toml")))
 def test_example_study_file_runs(path, tmp_path, capsys):
     """Each file as written, over 0.01 s, in chunks of 8 lanes: every file then shares one compiled
     program per scheme (a program's lane count is part of it) instead of compiling its own."""
-    code = main(["sweep", path, "--horizon", "0.01", "--chunk", "8", "--out", str(tmp_path / "out"), "--quiet"])
+    sampled = ["--samples", "8"] if "[sample]" in open(path).read() else []  # a design's 1,024+ points: its own run's
+    code = main(["sweep", path, "--horizon", "0.01", "--chunk", "8", "--out", str(tmp_path / "out"), "--quiet", *sampled])
     err = capsys.readouterr().err
     assert code == 0, f"{os.path.relpath(path, REPO)}: {err}"
 

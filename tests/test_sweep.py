@@ -184,7 +184,7 @@ def test_study_files_in_repo_are_valid():
         if name.endswith(".toml"):
             st = S.load_study(os.path.join(REPO, "studies", name))
             S.check_study(st)
-            assert st.axes
+            assert st.axes or st.sample  # a grid, or a Monte-Carlo design (then perhaps over a grid)
 
 
 def test_axis_spec_parsing():

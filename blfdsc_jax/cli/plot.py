@@ -39,6 +39,9 @@ def add_parser(sub):
     p.add_argument("--out", default=None, metavar="FILE",
                    help="output figure: PNG, PDF or SVG by its extension (default: a PNG beside the results, in the "
                         "sweep's heatmaps/ or the frontier's plots/)")
+    from .sampling import add_plot_kind
+
+    add_plot_kind(p)  # --kind scatter|ecdf|hist|sobol|probability: a sampled study's figures
 
 
 def run(args) -> int:
@@ -49,6 +52,10 @@ def run(args) -> int:
     kind, ds, path = load(args.results)
     if kind == "frontier":
         return _frontier(args, ds, path)
+    if getattr(args, "kind", None):  # a sampled study's figure (cli.sampling)
+        from .sampling import plot_sampled
+
+        return plot_sampled(args, ds, path, _write)
     missing = [flag for flag, key in VIEW_OPTIONS if key in ("x", "metric") and getattr(args, key) is None]
     if missing:
         raise UsageError(f"the following arguments are required: {', '.join(missing)}")

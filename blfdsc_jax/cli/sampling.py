@@ -34,6 +34,15 @@ def add_sample_args(s) -> None:
 
 def apply_sample_args(st, args):
     """The study with the Monte-Carlo options of ``args`` applied (:class:`UsageError` for bad ones)."""
+    from ..study.sampling import SampleError
+
+    try:
+        return _apply(st, args)
+    except SampleError as e:
+        raise UsageError(str(e)) from None
+
+
+def _apply(st, args):
     from ..study import sampling as SM
 
     given = [args.sample, args.samples, args.sample_method, args.seed] + ([True] if args.indices else [])
@@ -79,3 +88,77 @@ def opening(st) -> str:
     from ..study.sampling import describe
 
     return describe(st.sample)
+
+
+def add_plot_kind(p) -> None:
+    from ..study.mc_plots import KINDS
+
+    p.add_argument("--kind", default=None, choices=KINDS,
+                   help="a sampled study's figure instead of a heatmap: scatter (--x, --y sampled parameters, "
+                        "coloured by status; one of them: against --metric), ecdf or hist (of --metric), sobol (the "
+                        "Sobol indices of --metric or success), probability (P(ok), P(blf_held), P(pitch_held) per "
+                        "grid cell); --at picks the grid cell")
+
+
+def plot_sampled(args, ds, path: str, write_figure) -> int:
+    """``blfdsc plot RESULTS --kind K``: one figure of a sampled study (:mod:`blfdsc_jax.study.mc_plots`)."""
+    import os
+
+    from ..study import mc_plots as M
+    from ..study.views import PlotError
+    from .common import parse_number
+
+    if not M.is_sampled(ds):
+        raise UsageError(f"--kind {args.kind}: {path!r} holds a grid's results, not a sampled study's (no 'sample' "
+                         "dimension); leave out --kind to draw a heatmap")
+    if args.reduce is not None:
+        raise UsageError(f"--reduce: does not apply to --kind {args.kind} (it draws the samples themselves)")
+    at = {}
+    for item in args.at or ():
+        if "=" not in item:
+            raise UsageError(f"--at takes NAME=VALUE, got {item!r}")
+        k, v = item.split("=", 1)
+        at[k.strip()] = parse_number(k.strip(), v)
+    kind, metric = args.kind, args.metric
+    names = M.sampled_names(ds)
+    x = y = None
+    prefix = ds.attrs.get("title", "")
+    if kind == "scatter":
+        x = args.x or names[0]
+        y = args.y if args.y is not None else (names[1] if len(names) > 1 and args.x is None and metric is None
+                                              else None)
+        name = f"scatter_{y}_vs_{x}" if y else f"scatter_{metric or 'rms_position_error'}_vs_{x}"
+
+        def draw(out):
+            M.scatter(ds, x, y, out, at, metric=metric or "rms_position_error", title_prefix=prefix)
+    else:
+        for flag in ("x", "y"):
+            if getattr(args, flag) is not None:
+                raise UsageError(f"--{flag}: does not apply to --kind {kind}")
+        if kind in ("ecdf", "hist"):
+            if metric is None:
+                raise UsageError(f"--kind {kind}: give the metric (--metric NAME)")
+            name = f"{kind}_{metric}"
+
+            def draw(out):
+                M.distribution(ds, metric, out, kind, title_prefix=prefix)
+        elif kind == "sobol":
+            metric = metric or "success"
+            name = f"sobol_{metric}"
+
+            def draw(out):
+                M.sobol_bars(ds, metric, out, at, title_prefix=prefix)
+        else:
+            name = "probability"
+
+            def draw(out):
+                M.probability_plot(ds, out, title_prefix=prefix)
+    name += "".join(f"_at_{k}={v:g}" for k, v in at.items()) + ".png"
+    out = args.out or os.path.join(os.path.dirname(path), "plots", name)
+    try:  # every rule before anything is written
+        M.check_request(ds, kind, x if kind == "scatter" else None, y if kind == "scatter" else None,
+                        metric or ("rms_position_error" if kind == "scatter" else None), at)
+    except PlotError as e:
+        raise UsageError(str(e)) from None
+    write_figure(args, out, draw)
+    return 0

@@ -61,6 +61,42 @@ def grid_axes(ds) -> list[str]:
     return [d for d in ds["status"].dims if d != "sample"]
 
 
+def check_request(ds, kind: str, x: str | None, y: str | None, metric: str | None, at: dict | None) -> None:
+    """Every rule of a ``blfdsc plot --kind`` request (:class:`PlotError`, naming the flag), before
+    anything is drawn or written."""
+    names = sampled_names(ds)
+    if kind == "scatter":
+        for flag, v in (("--x", x), ("--y", y)):
+            if v is not None and v not in names:
+                raise PlotError(f"{flag}: {v!r} is not a sampled parameter of the results ({', '.join(names)})")
+        if x == y:
+            raise PlotError(f"--y: must be another sampled parameter than --x ({x!r})")
+        if y is None:
+            _number_metric(ds, metric)
+        _cell(ds, at)
+    elif kind in ("ecdf", "hist"):
+        _number_metric(ds, metric)
+    elif kind == "sobol":
+        summary = load_summary(ds)
+        cells = summary["cells"] if summary else []
+        if not cells or "indices" not in cells[0]:
+            raise PlotError("--kind sobol: the results hold no Sobol indices (run the study with indices = true)")
+        if metric not in cells[0]["indices"]:
+            raise PlotError(f"--metric: no Sobol indices of {metric!r}; the results have "
+                            f"{', '.join(cells[0]['indices'])}")
+        _cell(ds, at)
+    elif kind == "probability":
+        if at:
+            raise PlotError("--at: does not apply to --kind probability (it draws every grid cell)")
+        if not 1 <= len(grid_axes(ds)) <= 2:
+            raise PlotError(f"--kind probability: draws one or two grid axes; the results have {len(grid_axes(ds))}")
+
+
+def _number_metric(ds, metric: str) -> None:
+    if metric not in ds.data_vars or ds[metric].dims != ds["status"].dims or ds[metric].dtype.kind not in "fiub":
+        raise PlotError(f"--metric: {metric!r} is not a number metric of the results (one value per run)")
+
+
 def _cell(ds, at: dict | None):
     """The cell ``at`` (nearest grid values; every grid axis must be given unless it has one value)
     and its text for a title."""
@@ -100,8 +136,7 @@ def scatter(ds, x: str, y: str | None, path: str, at: dict | None = None, metric
     xs = np.asarray(cell[x].values, float)[use]
     status = np.asarray(cell["status"].values)[use]
     if y is None:
-        if metric not in cell.data_vars or cell[metric].dims != ("sample",):
-            raise PlotError(f"--metric: {metric!r} is not a number metric of the results")
+        _number_metric(ds, metric)
         ys, ylabel = np.asarray(cell[metric].values, float)[use], metric
     else:
         ys, ylabel = np.asarray(cell[y].values, float)[use], canvas.label(y)
@@ -136,8 +171,7 @@ def scatter(ds, x: str, y: str | None, path: str, at: dict | None = None, metric
 
 def distribution(ds, metric: str, path: str, kind: str = "ecdf", title_prefix: str = "", write=None) -> str:
     """The ECDF (or histogram) of ``metric`` over the decided runs, one curve per grid cell."""
-    if metric not in ds.data_vars or ds[metric].dims != ds["status"].dims or ds[metric].dtype.kind not in "fiub":
-        raise PlotError(f"--metric: {metric!r} is not a number metric of the results (one value per run)")
+    _number_metric(ds, metric)
     use = _counted(ds)
     cells = list(PR.grid_cells(ds))
     fig, ax = plt.subplots(figsize=(7.8, 5.0))

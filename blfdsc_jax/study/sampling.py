@@ -13,8 +13,9 @@ all from one seed, so the same spec gives the same points.  ``indices = true`` r
 design of Sobol indices instead (:func:`saltelli_design`: A, B and the d matrices AB_i of
 :mod:`blfdsc_jax.study.sobol`).
 
-Everything a sample spec can get wrong is a :class:`~blfdsc_jax.study.spec.StudyError` raised
-here or in :func:`check_sample`, before anything runs.
+Everything a sample spec can get wrong is a :class:`SampleError` (one line naming the key or
+option and the rule) raised here or in :func:`check_sample`, before anything runs; the study
+(:mod:`.spec`) and the command line turn it into theirs.
 """
 
 from __future__ import annotations
@@ -42,10 +43,12 @@ MIN_TRUNCATED_MASS = 1e-12
 so far in a tail, > 7 standard deviations, that the quantile function loses its digits)."""
 
 
-def _error(text: str):
-    from .spec import StudyError  # spec imports this module: a late import
+class SampleError(ValueError):
+    """A bad sample spec; one line naming the sampled parameter (or key) and the rule."""
 
-    return StudyError(text)
+
+def _error(text: str) -> SampleError:
+    return SampleError(text)
 
 
 @dataclass(frozen=True)
@@ -112,9 +115,15 @@ class Distribution:
 
 
 def _number(where: str, v: Any) -> float:
-    from .spec import _num
-
-    return _num(where, v)
+    if isinstance(v, bool):
+        raise _error(f"{where}: {v!r} is not a number")
+    try:
+        x = float(v)
+    except (TypeError, ValueError):
+        raise _error(f"{where}: {v!r} is not a number") from None
+    if not math.isfinite(x):
+        raise _error(f"{where}: {v!r} is not a finite number")
+    return x
 
 
 def make_distribution(name: str, kind: str, values) -> Distribution:
@@ -260,9 +269,19 @@ def parse_indices(where: str, v: Any) -> tuple:
     items = [v] if isinstance(v, str) else v
     if not isinstance(items, (list, tuple)) or not items or not all(isinstance(t, str) for t in items):
         raise _error(f"{where} must be true, false or a list of metric names (or \"success\"), got {v!r}")
-    from .sobol import check_targets
-
     return check_targets(where, tuple(t.strip() for t in items))
+
+
+def check_targets(where: str, targets: tuple) -> tuple:
+    """Sobol-index targets: ``success`` or metrics of the results that are numbers or booleans, each once."""
+    from . import variables as V
+
+    for t in targets:
+        if t != "success" and V.kind(t) not in ("number", "bool"):
+            raise _error(f"{where}: {t!r} is not \"success\" or a number or boolean metric (blfdsc list metrics)")
+    if len(set(targets)) != len(targets):
+        raise _error(f"{where}: a target is named twice")
+    return targets
 
 
 def parse_sample_table(raw: Any, where: str) -> SampleSpec:

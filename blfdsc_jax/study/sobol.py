@@ -30,24 +30,6 @@ N_RESAMPLES = 999
 CONFIDENCE = 0.95
 
 
-def check_targets(where: str, targets: tuple) -> tuple:
-    """``success`` or metrics of the results that are numbers or booleans, each once."""
-    from . import variables as V
-
-    for t in targets:
-        if t != "success" and V.kind(t) not in ("number", "bool"):
-            raise _error(f"{where}: {t!r} is not \"success\" or a number or boolean metric (blfdsc list metrics)")
-    if len(set(targets)) != len(targets):
-        raise _error(f"{where}: a target is named twice")
-    return targets
-
-
-def _error(text: str):
-    from .spec import StudyError
-
-    return StudyError(text)
-
-
 def saltelli_2010(f_a: np.ndarray, f_b: np.ndarray, f_ab: np.ndarray, axis: int = -1):
     """(S, S_T), each of shape (d,) + the batch shape: first-order and total indices from outputs
     ``f_a``, ``f_b`` (..., n) and ``f_ab`` (d, ..., n), reduced over ``axis`` (the rows; -1)."""

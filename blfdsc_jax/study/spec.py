@@ -319,7 +319,10 @@ def study_from_dict(raw: Mapping[str, Any], name: str = "study", where: str = "s
             raise StudyError(f"{where}: unknown frontier key {k!r}; allowed: {', '.join(FRONTIER_KEYS)}")
     st.frontier = dict(fr)
     if "sample" in raw:
-        st.sample = SM.parse_sample_table(raw["sample"], where)
+        try:
+            st.sample = SM.parse_sample_table(raw["sample"], where)
+        except SM.SampleError as e:
+            raise StudyError(str(e)) from None
     return st
 
 
@@ -414,7 +417,10 @@ def check_study(st: Study) -> None:
     for a in st.axes:
         if a.name in st.sets:
             raise StudyError(f"{a.name} is both an axis and fixed in [set]")
-    SM.check_sample(st)
+    try:
+        SM.check_sample(st)
+    except SM.SampleError as e:
+        raise StudyError(str(e)) from None
     if st.reference not in REFERENCES:
         raise StudyError(f"reference must be one of {', '.join(REFERENCES)}, got {st.reference!r}")
     if st.dtype not in ("float64", "float32"):
