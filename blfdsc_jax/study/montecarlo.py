@@ -26,7 +26,8 @@ def sample_coords(st) -> dict:
     sp = st.sample
     design = sp.design()
     out = {"sample": ("sample", np.arange(sp.size, dtype=np.int32),
-                      {"long_name": f"point of the {sp.method} design (the same points in every grid cell)"})}
+                      {"long_name": f"point of the {sp.method} design (the same points in every grid cell)",
+                       "units": "1"})}
     for name, dist in sp.params.items():
         out[name] = ("sample", np.asarray(design.values[name], float),
                      {**V.attributes(name), "distribution": dist.text})
