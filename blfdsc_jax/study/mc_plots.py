@@ -236,7 +236,8 @@ def sobol_bars(ds, target: str, path: str, at: dict | None = None, title_prefix:
     ax.grid(axis="y", alpha=0.3)
     ax.legend(fontsize=8)
     note = f"; {res['note']}" if res.get("note") else ""
-    drop = f", {res['dropped']} rows dropped (an undecided run or no value)" if res["dropped"] else ""
+    drop = (f", {res['dropped']} row{'s' if res['dropped'] != 1 else ''} dropped (an undecided run or no value)"
+            if res["dropped"] else "")
     title = (title_prefix + ": " if title_prefix else "") + \
         f"Sobol indices of {target} with 95 % bootstrap (BCa) intervals\n" \
         f"{ds.attrs.get('sample_description', '')}; {res['n_used']} rows used{drop}{note}" + \
