@@ -151,6 +151,10 @@ def test_sobol_rows_without_output_are_dropped_and_a_constant_has_no_indices():
     assert res["first_order"]["q"]["value"] == pytest.approx(s[1], abs=1e-15)
     const = SB.indices(np.ones(8), np.ones(8), np.ones((2, 8)), ["p", "q"])
     assert const["first_order"]["p"]["value"] is None and "constant" in const["note"]
+    # a parameter with no effect (f(AB_p) = f(A)) and one carrying everything (f(AB_q) = f(B))
+    none = SB.indices(f_b, f_a[::-1], np.stack([f_b, f_a[::-1]]), ["p", "q"], n_resamples=99)
+    for key in ("first_order", "total_order"):
+        assert none[key]["p"] == {"value": 0.0, "ci95": [0.0, 0.0]}  # every resample 0: the interval is [0, 0]
 
 
 # ----------------------------------------------------------------------------- sampled sweeps
@@ -235,6 +239,8 @@ def test_undecided_runs_are_never_successes_or_failures():
     b = cell["metrics"]["blf_held"]
     assert (b["count"], b["of"]) == (6, 7)
     assert b["ci95_unresolved_either_way"] == [PR.clopper_pearson(6, 9)[0], PR.clopper_pearson(8, 9)[1]]
+    assert cell["status"]["ok"]["ci95_unresolved_either_way"] == b["ci95_unresolved_either_way"]
+    assert "P(ok) in [0.2993, 0.9972] whichever way the unresolved went" in PR.headline(cell)
 
 
 def test_a_sampled_sweep_resumes_and_refuses_another_design(sampled, tmp_path, capsys):

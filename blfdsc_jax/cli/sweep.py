@@ -189,8 +189,9 @@ def summary(ds, st, out: str, report) -> list[str]:
     if st.sample is not None:  # a sampled study: summary.json, its figures, the probabilities
         from ..study.montecarlo import closing_lines
 
+        maps = len(st.axes) >= 2 or (st.axes and st.heatmaps)  # what study.mc_plots draws into heatmaps/
         lines[0] = (f"wrote {results}, {os.path.join(out, 'summary.json')} and the figures in "
-                    f"{os.path.join(out, 'plots')}/" + (f" and {os.path.join(out, 'heatmaps')}/" if st.axes else ""))
+                    f"{os.path.join(out, 'plots')}/" + (f" and {os.path.join(out, 'heatmaps')}/" if maps else ""))
         lines += closing_lines(ds, out)
     status = np.asarray(ds["status"].values)
     lines.append("cells: " + ", ".join(f"{name} {int((status == i).sum())}" for i, name in enumerate(STATUS)

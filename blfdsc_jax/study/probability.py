@@ -5,7 +5,8 @@ For each grid cell (or the study's one cell) the samples are counted (:func:`sum
 * ``status``: the runs that reached a verdict (*decided*: neither an invalid configuration nor
   numerically unresolved) by their status, ok / barrier breached / filter escaped / pitch exceeded,
   each as ``count`` of ``of`` = the decided runs, ``fraction`` and the exact Clopper-Pearson 95 %
-  interval of the probability (:func:`clopper_pearson`); the numerically unresolved and the invalid
+  interval of the probability (:func:`clopper_pearson`), and where some runs are unresolved
+  ``ci95_unresolved_either_way`` (as for the metrics below); the numerically unresolved and the invalid
   configurations are counted apart, as fractions of all ``n`` samples (with their intervals), and
   are never counted as successes or failures;
 * ``metrics``: every boolean metric (blf_held, pitch_held, conditions_hold, ...) likewise over the
@@ -71,6 +72,17 @@ def proportion(k: int, of: int) -> dict:
             "ci95": [_num(lo), _num(hi)] if of else None}
 
 
+def _decided(k: int, nd: int, nu: int) -> dict:
+    """:func:`proportion` of ``k`` among ``nd`` decided runs; with ``nu`` unresolved runs also the
+    interval if each had gone either way (the lower end as if none held, the upper as if all did)."""
+    entry = proportion(k, nd)
+    if nu:
+        lo, _ = clopper_pearson(k, nd + nu)
+        _, hi = clopper_pearson(k + nu, nd + nu)
+        entry["ci95_unresolved_either_way"] = [_num(lo), _num(hi)]
+    return entry
+
+
 def counted(ds) -> np.ndarray:
     """Which points along ``sample`` are samples of the distribution: all of a plain design's, the
     A and B blocks of a Saltelli design."""
@@ -93,19 +105,10 @@ def cell_summary(cell, use: np.ndarray) -> dict:
     rules, counts = np.unique(reasons[reasons != ""], return_counts=True)
     if len(rules):
         out["invalid_reasons"] = {str(r): int(c) for r, c in zip(rules, counts)}
-    out["status"] = {s: proportion(int((status == STATUS.index(s)).sum()), nd) for s in OUTCOMES}
+    out["status"] = {s: _decided(int((status == STATUS.index(s)).sum()), nd, nu) for s in OUTCOMES}
     out["status"].update({s: proportion(int((status == STATUS.index(s)).sum()), n) for s in APART})
-    metrics = {}
-    for name in _bools(cell):
-        v = np.asarray(cell[name].values)[use].astype(bool)
-        k = int((v & decided).sum())
-        entry = proportion(k, nd)
-        if nu:
-            lo, _ = clopper_pearson(k, nd + nu)
-            _, hi = clopper_pearson(k + nu, nd + nu)
-            entry["ci95_unresolved_either_way"] = [_num(lo), _num(hi)]
-        metrics[name] = entry
-    out["metrics"] = metrics
+    out["metrics"] = {name: _decided(int((np.asarray(cell[name].values)[use].astype(bool) & decided).sum()), nd, nu)
+                      for name in _bools(cell)}
     values = {}
     for name in VALUES:
         if name not in cell:
@@ -171,6 +174,9 @@ def headline(cell: dict, metrics=("blf_held", "pitch_held")) -> str:
             return f"{name} -"
         return f"{name} {e['fraction']:.4f} [{e['ci95'][0]:.4f}, {e['ci95'][1]:.4f}]"
 
-    parts = [p("P(ok)", cell["status"]["ok"])] + [p(m, cell["metrics"][m]) for m in metrics if m in cell["metrics"]]
+    ok = cell["status"]["ok"]
+    parts = [p("P(ok)", ok)] + [p(m, cell["metrics"][m]) for m in metrics if m in cell["metrics"]]
     apart = f"of {cell['decided']} decided runs; {cell['unresolved']} unresolved, {cell['invalid']} invalid"
-    return ", ".join(parts) + f" ({apart}, of {cell['n']})"
+    either = ok.get("ci95_unresolved_either_way")
+    either = f"; P(ok) in [{either[0]:.4f}, {either[1]:.4f}] whichever way the unresolved went" if either else ""
+    return ", ".join(parts) + f" ({apart}, of {cell['n']}{either})"

@@ -79,6 +79,11 @@ def indices(f_a, f_b, f_ab, names, seed: int = 0, n_resamples: int = N_RESAMPLES
             boot = stats.bootstrap((np.arange(n),), statistic, vectorized=True, n_resamples=n_resamples,
                                    confidence_level=confidence, method="BCa", rng=np.random.default_rng(seed))
     lo, hi = np.asarray(boot.confidence_interval.low), np.asarray(boot.confidence_interval.high)
+    # a parameter with no effect at all (f(AB_i) = f(A) row by row) has the index 0 in every resample:
+    # BCa's acceleration is then 0/0 (NaN); the interval of a constant bootstrap distribution is that value
+    dist = np.asarray(boot.bootstrap_distribution)
+    flat = np.ptp(dist, axis=-1) == 0
+    lo, hi = np.where(flat & ~np.isfinite(lo), dist[..., 0], lo), np.where(flat & ~np.isfinite(hi), dist[..., 0], hi)
 
     def num(x):
         x = float(x)
