@@ -52,19 +52,19 @@ def run(args) -> int:
     kind, ds, path = load(args.results)
     if kind == "frontier":
         return _frontier(args, ds, path)
-    if getattr(args, "kind", None):  # a sampled study's figure (cli.sampling)
-        from .sampling import plot_sampled
-
-        return plot_sampled(args, ds, path, _write)
-    missing = [flag for flag, key in VIEW_OPTIONS if key in ("x", "metric") and getattr(args, key) is None]
-    if missing:
-        raise UsageError(f"the following arguments are required: {', '.join(missing)}")
     at = {}
     for item in args.at or ():
         if "=" not in item:
             raise UsageError(f"--at takes NAME=VALUE, got {item!r}")
         k, v = item.split("=", 1)
         at[k.strip()] = parse_number(k.strip(), v)
+    if getattr(args, "kind", None):  # a sampled study's figure (cli.sampling)
+        from .sampling import plot_sampled
+
+        return plot_sampled(args, ds, path, at, _write)
+    missing = [flag for flag, key in VIEW_OPTIONS if key in ("x", "metric") and getattr(args, key) is None]
+    if missing:
+        raise UsageError(f"the following arguments are required: {', '.join(missing)}")
     axes = {d: ds[d].values for d in ds["status"].dims}
     try:  # every rule before anything is written
         view = views.check_view(args.metric, args.x, args.y, at, args.reduce, axes, views.dataset_kind(ds))

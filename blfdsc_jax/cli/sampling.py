@@ -100,25 +100,19 @@ def add_plot_kind(p) -> None:
                         "grid cell); --at picks the grid cell")
 
 
-def plot_sampled(args, ds, path: str, write_figure) -> int:
-    """``blfdsc plot RESULTS --kind K``: one figure of a sampled study (:mod:`blfdsc_jax.study.mc_plots`)."""
+def plot_sampled(args, ds, path: str, at: dict, write_figure) -> int:
+    """``blfdsc plot RESULTS --kind K``: one figure of a sampled study (:mod:`blfdsc_jax.study.mc_plots`)
+    at the grid cell ``at`` (the parsed ``--at``), written with plot's ``write_figure``."""
     import os
 
     from ..study import mc_plots as M
     from ..study.views import PlotError
-    from .common import parse_number
 
     if not M.is_sampled(ds):
         raise UsageError(f"--kind {args.kind}: {path!r} holds a grid's results, not a sampled study's (no 'sample' "
                          "dimension); leave out --kind to draw a heatmap")
     if args.reduce is not None:
         raise UsageError(f"--reduce: does not apply to --kind {args.kind} (it draws the samples themselves)")
-    at = {}
-    for item in args.at or ():
-        if "=" not in item:
-            raise UsageError(f"--at takes NAME=VALUE, got {item!r}")
-        k, v = item.split("=", 1)
-        at[k.strip()] = parse_number(k.strip(), v)
     kind, metric = args.kind, args.metric
     names = M.sampled_names(ds)
     x = y = None

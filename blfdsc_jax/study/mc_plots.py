@@ -77,19 +77,24 @@ def check_request(ds, kind: str, x: str | None, y: str | None, metric: str | Non
     elif kind in ("ecdf", "hist"):
         _number_metric(ds, metric)
     elif kind == "sobol":
-        summary = load_summary(ds)
-        cells = summary["cells"] if summary else []
-        if not cells or "indices" not in cells[0]:
-            raise PlotError("--kind sobol: the results hold no Sobol indices (run the study with indices = true)")
-        if metric not in cells[0]["indices"]:
-            raise PlotError(f"--metric: no Sobol indices of {metric!r}; the results have "
-                            f"{', '.join(cells[0]['indices'])}")
+        _indices_cells(ds, metric)
         _cell(ds, at)
     elif kind == "probability":
         if at:
             raise PlotError("--at: does not apply to --kind probability (it draws every grid cell)")
         if not 1 <= len(grid_axes(ds)) <= 2:
             raise PlotError(f"--kind probability: draws one or two grid axes; the results have {len(grid_axes(ds))}")
+
+
+def _indices_cells(ds, target: str) -> list:
+    """The summary's cells, which must hold Sobol indices of ``target``."""
+    summary = load_summary(ds)
+    cells = summary["cells"] if summary else []
+    if not cells or "indices" not in cells[0]:
+        raise PlotError("--kind sobol: the results hold no Sobol indices (run the study with indices = true)")
+    if target not in cells[0]["indices"]:
+        raise PlotError(f"--metric: no Sobol indices of {target!r}; the results have {', '.join(cells[0]['indices'])}")
+    return cells
 
 
 def _number_metric(ds, metric: str) -> None:
@@ -208,13 +213,7 @@ def distribution(ds, metric: str, path: str, kind: str = "ecdf", title_prefix: s
 
 def sobol_bars(ds, target: str, path: str, at: dict | None = None, title_prefix: str = "", write=None) -> str:
     """First-order and total Sobol indices of ``target`` at one grid cell, with their 95 % bootstrap intervals."""
-    summary = load_summary(ds)
-    cells = summary["cells"] if summary else []
-    if not cells or "indices" not in cells[0]:
-        raise PlotError("--kind sobol: the results hold no Sobol indices (run the study with indices = true)")
-    if target not in cells[0]["indices"]:
-        raise PlotError(f"--metric: no Sobol indices of {target!r}; the results have "
-                        f"{', '.join(cells[0]['indices'])}")
+    cells = _indices_cells(ds, target)
     _, where = _cell(ds, at)
     entry = _summary_cell(ds, cells, at)
     res = entry["indices"][target]

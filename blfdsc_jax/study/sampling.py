@@ -115,6 +115,8 @@ class Distribution:
 
 
 def _number(where: str, v: Any) -> float:
+    """A finite number (the rule and wording of :func:`blfdsc_jax.study.spec._num`; spec imports this
+    module, so it cannot be imported from here)."""
     if isinstance(v, bool):
         raise _error(f"{where}: {v!r} is not a number")
     try:
