@@ -400,6 +400,32 @@ def test_bad_sample_tables(tmp_path, capsys, text, msg):
     assert not out.exists()
 
 
+def test_command_line_options_override_the_files_samples(tmp_path):
+    """--axis or --set NAME takes NAME off the file's sampled parameters (all of them: a grid study);
+    --sample NAME takes it off the file's axes and [set], and replaces its distribution."""
+    from blfdsc_jax.cli import build_parser
+    from blfdsc_jax.cli.sampling import apply_sample_args
+    from blfdsc_jax.cli.sweep import build_study
+
+    path = tmp_path / "s.toml"
+    path.write_text('[set]\nk_zeta = 8.0\n[axes]\nA_eta = "40,60"\n[sample]\nn = 8\n[sample.params]\n'
+                    'theta0 = "uniform:0:1"\nplant_mass = "uniform:0.4:0.5"\n')
+
+    def study(*argv):
+        args = build_parser().parse_args(["sweep", str(path), *argv])
+        return apply_sample_args(build_study(args), args)
+
+    st = study("--axis", "theta0=0,0.6")
+    assert list(st.sample.params) == ["plant_mass"] and [a.name for a in st.axes] == ["A_eta", "theta0"]
+    st = study("--axis", "theta0=0,0.6", "--set", "plant_mass=0.45")
+    assert st.sample is None and st.sets["plant_mass"] == 0.45
+    st = study("--sample", "A_eta=uniform:30:70", "--sample", "k_zeta=loguniform:5:20", "--sample",
+               "theta0=uniform:0:0.5", "--samples", "16")
+    assert [a.name for a in st.axes] == [] and "k_zeta" not in st.sets and st.sample.n == 16
+    assert st.sample.params["theta0"].b == 0.5 and list(st.sample.params) == ["theta0", "plant_mass", "A_eta",
+                                                                                "k_zeta"]
+
+
 def test_study_table_form_equals_the_cli_form():
     from blfdsc_jax.study import spec as S
 

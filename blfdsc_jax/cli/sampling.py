@@ -46,7 +46,8 @@ def _apply(st, args):
     from ..study import sampling as SM
 
     given = [args.sample, args.samples, args.sample_method, args.seed] + ([True] if args.indices else [])
-    if not any(v is not None for v in given):
+    options = any(v is not None for v in given)
+    if st.sample is None and not options:
         return st
     cli_grid = {item.split("=", 1)[0].strip() for item in [*(args.axis or ()), *(args.set or ())]
                 if "=" in item}
@@ -63,6 +64,10 @@ def _apply(st, args):
     sp = st.sample or SM.SampleSpec()
     params = {k: d for k, d in sp.params.items() if k not in cli_grid}  # --axis/--set NAME: not sampled
     params.update(samples)
+    if not params and not options:
+        if sp.params:  # each of the file's sampled parameters went onto the grid or was fixed: a grid study
+            st.sample = None
+        return st  # (a file's empty [sample.params] is refused with the study's other rules)
     if not params:
         first = next(f for f, v in (("--samples", args.samples), ("--sample-method", args.sample_method),
                                     ("--seed", args.seed), ("--indices", args.indices or None)) if v is not None)
