@@ -19,7 +19,7 @@ def add_sample_args(s) -> None:
     s.add_argument("--sample", action="append", metavar="NAME=DIST",
                    help="sample a parameter (repeatable): uniform:LO:HI, normal:MEAN:STD (or normal:MEAN:STD:LO:HI, "
                         "truncated to [LO, HI]) or loguniform:LO:HI; every grid cell runs the same points (an extra "
-                        "'sample' dimension); writes DIR/summary.json with Clopper-Pearson 95 %% intervals")
+                        "'sample' dimension); writes DIR/summary.json with exact (Clopper-Pearson) intervals")
     s.add_argument("--samples", default=None, metavar="N",
                    help=f"points of the design (default: the study's, else {DEFAULT_N}; a power of 2 with sobol)")
     s.add_argument("--sample-method", default=None, metavar="|".join(METHODS),

@@ -160,7 +160,7 @@ def desired_attitude_rates(t, x: State, p, ref):
 def initial_state(p, ref, t0=0.0) -> State:
     """x(0): ζ(0) = (x0, y0, z0), ζ̇(0) = (xdot0, ydot0, zdot0), η(0) = (φ0, θ0, ψ0),
     η̇(0) = (phidot0, thetadot0, psidot0) (Euler rates; all rates 0 by default: at rest), e_f(0) = 0,
-    η_c(0) = η_d(0), η̇_c(0) = 0 (README, "Reading the paper", 3)."""
+    η_c(0) = η_d(0), η̇_c(0) = 0 (docs/paper/errata.md, 3)."""
     i = p.init
     dtype = jnp.result_type(i.theta0)
     zero = jnp.zeros(3, dtype)

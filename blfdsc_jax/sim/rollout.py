@@ -24,7 +24,7 @@ from ..model.references import Reference, get_reference
 from . import certificate, fixed, metrics, rk4, stiff
 from .carry import field, initial
 from .config import DEFAULT_CHECK_EVERY, DEFAULT_HORIZON, STATUS, SimConfig, make_config
-from .devices import lane_devices, lane_sharding, split_plan
+from .devices import lane_devices, lane_sharding, split_plan, warn_if_cores_idle
 from .schemes import compiled
 
 
@@ -80,6 +80,8 @@ def run_flat(flat: Mapping[str, np.ndarray], cfg: SimConfig, progress: Callable 
     import time as _time
 
     devs = lane_devices(devices)
+    if devices is None:
+        warn_if_cores_idle(devs)
     n_lanes = len(next(iter(flat.values())))
     used, per = split_plan(n_lanes, len(devs))
     devs = devs[:used]
@@ -176,7 +178,7 @@ def rollout(params: Mapping[str, Any] | P.Params | None = None, *, preset: str |
     given, or ``dt="auto"``: every batch picks its step from the closed loop's stiffness, at most
     ``dt_max``) or ``"stiff"`` (an L-stable Rosenbrock method, :mod:`blfdsc_jax.sim.stiff`:
     per-lane adaptive steps with ``rtol``/``atol`` by default, or a fixed ``dt``; metrics sampled
-    every ``sample_dt`` s from its dense output; defaults ``rtol`` 1e-5, ``atol`` 1e-7, ``sample_dt``
+    every ``sample_dt`` s from its dense output; defaults ``rtol`` 1e-7, ``atol`` 1e-9, ``sample_dt``
     1e-3 s, given with ``scheme="rk4"`` they are refused, as ``dt_max`` is with a fixed ``dt``:
     :func:`blfdsc_jax.sim.config.check_unused`); the ``n_steps`` and ``min_dt`` metrics say what
     it took.  ``record=True`` keeps the trajectory: ``res.t`` (batch + (n,)) and
