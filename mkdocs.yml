@@ -64,7 +64,7 @@ nav:
       - Python API: guide/python-api.md
       - Parameters: guide/parameters.md
       - Study files: guide/study-files.md
-      # (a "Monte-Carlo designs" page, for [sample] designs, belongs here, after the grid studies)
+      - Monte-Carlo designs: guide/monte-carlo.md
       - The command line: guide/cli.md
       - CLI reference: guide/cli-reference.md
       - Output directories: guide/output-directories.md
