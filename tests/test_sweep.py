@@ -151,6 +151,9 @@ BAD_STUDIES = [
     ('[axes]\nk_zeta = "1:2:3"\ntheta0 = "0,0.5"\n[[heatmap]]\nat = { tau1 = 0.6 }\n', "heatmap 1: at: 'tau1' is not an axis"),
     ('[axes]\nk_zeta = "1:2:3"\ntheta0 = "0,0.5"\n[[heatmap]]\nreduce = "median"\n', "heatmap 1: reduce: must be one of"),
     ('[set]\nalpha_tau = "eq19"\n[axes]\nk_zeta = "1:2:3"\n', "all 3 cells of the study are invalid: alpha_tau must be > 0"),
+    # an integer key given TOML's inf or nan (inf was an OverflowError traceback)
+    ('chunk = inf\n[axes]\nk_zeta = "1:2:3"\n', "chunk must be a positive integer, got inf"),
+    ('check_every = nan\n[axes]\nk_zeta = "1:2:3"\n', "check_every must be a positive integer, got nan"),
 ]
 
 

@@ -114,18 +114,21 @@ class Distribution:
         return stats.truncnorm((self.lo - self.a) / self.b, (self.hi - self.a) / self.b, loc=self.a, scale=self.b)
 
 
-def _number(where: str, v: Any) -> float:
-    """A finite number (the rule and wording of :func:`blfdsc_jax.study.spec._num`; spec imports this
-    module, so it cannot be imported from here)."""
+def finite_number(where: str, v: Any, error=None) -> float:
+    """``v`` as a finite float, or ``error(message)`` raised (default :class:`SampleError`) naming
+    ``where`` and the rule: the one rule for a number in study files and sample specs
+    (:func:`blfdsc_jax.study.spec._num` calls it with StudyError)."""
+    error = error or _error
     if isinstance(v, bool):
-        raise _error(f"{where}: {v!r} is not a number")
+        raise error(f"{where}: {v!r} is not a number")
     try:
         x = float(v)
     except (TypeError, ValueError):
-        raise _error(f"{where}: {v!r} is not a number") from None
+        raise error(f"{where}: {v!r} is not a number") from None
     if not math.isfinite(x):
-        raise _error(f"{where}: {v!r} is not a finite number")
+        raise error(f"{where}: {v!r} is not a finite number")
     return x
+
 
 
 def make_distribution(name: str, kind: str, values) -> Distribution:
@@ -136,7 +139,7 @@ def make_distribution(name: str, kind: str, values) -> Distribution:
     if kind not in KINDS:
         raise _error(f"{where}: unknown distribution {kind!r}; known: uniform:LO:HI, normal:MEAN:STD[:LO:HI], "
                      "loguniform:LO:HI")
-    nums = [_number(where, v) for v in values]
+    nums = [finite_number(where, v) for v in values]
     shown = ":".join([kind] + [f"{v:g}" for v in nums])
     if kind == "normal":
         if len(nums) not in (2, 4):
@@ -234,24 +237,30 @@ DEFAULT_TARGETS = ("success", "rms_position_error", "max_abs_pitch", "barrier_ra
 smooth metrics a study asks about most (:mod:`blfdsc_jax.study.sobol`)."""
 
 
-def _int(where: str, v: Any, lo: int) -> int:
+def whole_number(where: str, v: Any, lo: int, error=None, rule: str | None = None) -> int:
+    """``v`` as an integer >= ``lo`` (a float with no fraction counts; inf and NaN do not), or
+    ``error(message)`` raised (default :class:`SampleError`) saying ``where must be RULE, got v``
+    (``rule`` default ``an integer >= lo``): the one integer rule of study files and sample specs
+    (:func:`blfdsc_jax.study.spec._int` calls it with StudyError)."""
+    error = error or _error
+    message = f"{where} must be {rule or f'an integer >= {lo}'}, got {v!r}"
     if isinstance(v, bool):
-        raise _error(f"{where} must be an integer >= {lo}, got {v!r}")
+        raise error(message)
     try:
         f = float(v)
     except (TypeError, ValueError):
-        raise _error(f"{where} must be an integer >= {lo}, got {v!r}") from None
+        raise error(message) from None
     if not math.isfinite(f) or f != int(f) or f < lo:
-        raise _error(f"{where} must be an integer >= {lo}, got {v!r}")
+        raise error(message)
     return int(f)
 
 
 def parse_n(where: str, v: Any) -> int:
-    return _int(where, v, 1)
+    return whole_number(where, v, 1)
 
 
 def parse_seed(where: str, v: Any) -> int:
-    seed = _int(where, v, 0)
+    seed = whole_number(where, v, 0)
     if seed >= 2 ** 63:
         raise _error(f"{where} must be below 2**63, got {v!r}")
     return seed

@@ -198,15 +198,7 @@ def resume_difference(old: Mapping[str, Any], new: Mapping[str, Any], runs_per_c
 # ----------------------------------------------------------------------------- parsing
 
 def _num(where: str, text: Any) -> float:
-    if isinstance(text, bool):
-        raise StudyError(f"{where}: {text!r} is not a number")
-    try:
-        v = float(text)
-    except (TypeError, ValueError):
-        raise StudyError(f"{where}: {text!r} is not a number") from None
-    if not math.isfinite(v):
-        raise StudyError(f"{where}: {text!r} is not a finite number")
-    return v
+    return SM.finite_number(where, text, StudyError)
 
 
 def decimal_values(vals: np.ndarray, tol: np.ndarray) -> np.ndarray:
@@ -393,15 +385,7 @@ def parse_sensitivities(where: str, v: Any) -> tuple:
 
 
 def _int(where, v) -> int:
-    if isinstance(v, bool):
-        raise StudyError(f"{where} must be a positive integer, got {v!r}")
-    try:
-        f = float(v)
-    except (TypeError, ValueError):
-        raise StudyError(f"{where} must be a positive integer, got {v!r}") from None
-    if f != int(f) or f < 1:
-        raise StudyError(f"{where} must be a positive integer, got {v!r}")
-    return int(f)
+    return SM.whole_number(where, v, 1, StudyError, "a positive integer")
 
 
 def apply_overrides(st: Study, *, axes: Sequence[Axis] = (), sets: Mapping[str, Any] | None = None,
