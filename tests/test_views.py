@@ -288,3 +288,28 @@ def test_a_line_plot_labels_its_y_axis(tmp_path, drawn_figures):
     assert drawn_figures[0].axes[0].get_ylabel() == r"RMS tracking error $\|e_\zeta\|$, last quarter (m)"
     assert drawn_figures[0].axes[0].get_xlabel() == "k"  # not a parameter: its name
     assert drawn_figures[1].axes[0].get_ylabel() == "margin"
+
+
+def test_mark_cells_covers_exactly_the_marked_cells_with_one_patch():
+    """A mark is one compound patch (each hatched patch renders on its own: one per run of cells
+    made a 512-cell sweep's heatmaps 1.5x slower), covering every marked cell and no other."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    mask = np.array([[True, True, False, True], [False, False, False, False], [False, True, True, True]])
+    xe, ye = np.array([0.0, 1.0, 2.0, 4.0, 8.0]), np.array([0.0, 0.5, 1.0, 2.0])
+    fig, ax = plt.subplots()
+    try:
+        canvas.mark_cells(ax, mask, xe, ye, fill=False, hatch="...")
+        assert len(ax.patches) == 1
+        path = ax.patches[0].get_path()
+        for j in range(mask.shape[0]):
+            for i in range(mask.shape[1]):
+                centre = (0.5 * (xe[i] + xe[i + 1]), 0.5 * (ye[j] + ye[j + 1]))
+                assert path.contains_point(centre) == mask[j, i], (j, i)
+        canvas.mark_cells(ax, np.zeros_like(mask), xe, ye, fill=False, hatch="...")
+        assert len(ax.patches) == 1  # nothing to mark: no patch
+    finally:
+        plt.close(fig)
