@@ -7,8 +7,8 @@ On a GPU machine that is every local GPU.  On a CPU, XLA runs one computation on
 (``jax_num_cpu_devices``) and must run before JAX executes anything; the ``blfdsc`` CLI calls it
 with ``"auto"`` (one device per core this process may run on).
 
-Across several hosts, start every process with ``jax.distributed.initialize()``; each process then
-runs its own share of a sweep's chunks on its own local devices (README, "Scaling out").
+Across several processes or hosts a sweep runs on a Dask cluster (:mod:`blfdsc_jax.study.cluster`):
+each worker splits its chunks over its own local devices, one host device per core it is given.
 """
 
 from __future__ import annotations

@@ -21,14 +21,16 @@ from .variables import METRIC_INFO  # noqa: F401  (re-exported: the catalogue's 
 
 
 def assemble(st: Study, out_dir: str, parts, cfg, flat, devices=None, order=None, write: bool = True,
-             identity=None, record=None):
+             identity=None, record=None, device: str | None = None):
     """The labeled Dataset of a study from its chunks' arrays (``parts``, in chunk order); with
     ``write`` it is also written to ``out_dir/results.nc`` atomically (recorded in ``record``, the
     directory's :class:`~.outdir.Manifest`, if given).
 
     Every variable and coordinate carries ``long_name`` (and ``units`` where it is a number, CF
     flags where it is a code: :mod:`.variables`); the attributes record the study, the simulation
-    settings and ``identity`` (:func:`blfdsc_jax.provenance.identity`: what computed it).
+    settings and ``identity`` (:func:`blfdsc_jax.provenance.identity`: what computed it);
+    ``device``: the ``device`` attribute's text when the chunks were not computed on ``devices``
+    (a cluster's workers).
     """
     import jax
     import xarray as xr
@@ -69,7 +71,7 @@ def assemble(st: Study, out_dir: str, parts, cfg, flat, devices=None, order=None
         "dt_requested": "auto" if cfg.auto else float(cfg.dt), "dt": "auto" if cfg.auto else float(cfg.step),
         "n_steps": int(np.max(data["n_steps"])) if cfg.auto else int(cfg.n_steps), "dtype": cfg.dtype,
         "check_every": int(cfg.block),
-        "device": f"{dev.platform}:{getattr(dev, 'device_kind', '')} x{len(devices)}",
+        "device": device or f"{dev.platform}:{getattr(dev, 'device_kind', '')} x{len(devices)}",
         "certificate_tol": CERTIFICATE_TOL, "status_codes": " ".join(STATUS),
         "state_names": " ".join(STATE_NAMES),
         "fixed_parameters": json.dumps({k: np.asarray(v).tolist() for k, v in

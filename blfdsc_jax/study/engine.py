@@ -7,8 +7,9 @@ file written there is recorded with its sha256 in ``manifest.json``, all that ``
 delete), then completed chunks are persisted atomically under ``OUT/chunks`` with a checksum and
 the identity of what computed them (:mod:`.chunks`).  Rerunning the same study resumes: a chunk that is missing,
 unreadable, damaged or computed by other code is recomputed (one warning line each), so the
-assembled dataset (:mod:`.dataset`) is bit-identical to an uninterrupted run.  Several processes
-(``jax.distributed``) may share one output directory, each running its share of chunks.
+assembled dataset (:mod:`.dataset`) is bit-identical to an uninterrupted run.  With a ``cluster``
+(:mod:`.cluster`) the chunks are the tasks of a Dask cluster instead: the workers compute, this
+process alone writes, so all of the above holds unchanged.
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ import numpy as np
 from ..provenance import identity
 from ..sim import rollout as R
 from ..sim.devices import lane_devices
+from . import cluster as C
 from .chunks import ChunkStore
 from .dataset import assemble
 from .outdir import Layout, Manifest, OutDirError, claim
@@ -88,8 +90,12 @@ class RunReport:
     computed: int = 0
     rejected: list = field(default_factory=list)
     seconds: dict = field(default_factory=dict)
-    """Wall seconds by phase: plan (checks, grid), chunks (load or compute; the first computed
-    chunk includes the compile or the cache load), write (results.nc), heatmaps."""
+    """Wall seconds by phase: plan (checks, grid; with a cluster spec also starting or joining it),
+    chunks (load or compute; the first computed chunk includes the compile or the cache load), write
+    (results.nc), heatmaps."""
+    tasks: list = field(default_factory=list)
+    """On a cluster, per chunk computed there: its ``meta`` (:meth:`.cluster.Pool.run`: worker,
+    devices, seconds on the worker, whether the worker built the program first) with ``chunk``."""
 
 
 def plan_study(st: Study) -> Plan:
@@ -139,44 +145,41 @@ def cell_order(st: Study, plan: Plan, out_dir: str) -> np.ndarray:
 
 
 def run_study(st: Study, out_dir: str, *, force: bool = False, progress: bool = True, heatmaps: bool = True,
-              stream=None, devices=None, process_index: int | None = None, process_count: int | None = None,
-              wait_timeout_s: float | None = None, plan: Plan | None = None, report: RunReport | None = None):
+              stream=None, devices=None, cluster=None, plan: Plan | None = None, report: RunReport | None = None):
     """Run (or resume) a study into ``out_dir``; returns the xarray Dataset (also in results.nc).
 
     Each chunk's lanes are split over ``devices`` (default: every local device, see
-    :func:`blfdsc_jax.sim.rollout.run_flat`).  With several JAX processes (``jax.distributed``; or
-    ``process_index``/``process_count`` given) sharing ``out_dir`` on one filesystem, process i
-    runs the chunks c with c mod count = i, then waits (at most ``wait_timeout_s``, default for
-    ever) for the others' chunk files, verifying them as its own; process 0 writes results.nc and
-    the heatmaps, the others return the same dataset without writing.  ``plan``: the result of
+    :func:`blfdsc_jax.sim.rollout.run_flat`).  ``cluster``: run the chunks as the tasks of a Dask
+    cluster instead (:mod:`.cluster`: ``"local:N"``, ``"tcp://HOST:PORT"``, a scheduler file, or a
+    ``distributed.Client``); the workers choose their own devices, and this process alone writes
+    the chunk files and results.nc, identical to an in-process run's.  ``plan``: the result of
     :func:`plan_study` if the caller already has it; ``report``: a :class:`RunReport` to fill.
     """
-    import jax
-
-    pi = jax.process_index() if process_index is None else int(process_index)
-    pc = jax.process_count() if process_count is None else int(process_count)
-    if not 0 <= pi < pc:
-        raise StudyError(f"process_index must be in [0, {pc}), got {pi}")
     report = report if report is not None else RunReport()
     t = time.perf_counter()
-    devs = lane_devices(devices)
     plan = plan or plan_study(st)
-    fingerprint = claim_out_dir(st, out_dir, force)
-    order = cell_order(st, plan, out_dir)
-    manifest = Manifest(out_dir, SWEEP_LAYOUT)  # every file written below is recorded there
-    store = ChunkStore(os.path.join(out_dir, "chunks"), identity(st.dtype, devs[0]), fingerprint, manifest)
-    os.makedirs(store.dir, exist_ok=True)
-    runner = _Chunks(st, plan, store, order, devs, progress, stream, report)
-    t = _lap(report, "plan", t)
-    parts = runner.run([c for c in range(runner.n) if c % pc == pi], announce=True)
-    if pc > 1:
-        _wait_for_chunks([store.path(c) for c in range(runner.n)], wait_timeout_s, progress, stream)
-        parts.update(runner.run([c for c in range(runner.n) if c not in parts]))  # the others': verified too
-    t = _lap(report, "chunks", t)
-    ds = assemble(st, out_dir, [parts[c] for c in range(runner.n)], plan.cfg, plan.flat, devs, order,
-                  write=pi == 0, identity=store.identity, record=manifest)
-    t = _lap(report, "write", t)
-    if heatmaps and pi == 0:
+    if cluster is not None and devices is not None:
+        raise StudyError("devices: with a cluster each worker splits its chunks over the cores it is given; "
+                         "leave devices unset")
+    with C.session(cluster) as pool:  # started or joined before anything is written
+        if pool is not None and progress and isinstance(cluster, str):
+            print(f"cluster: {pool.describe()}", file=stream or sys.stderr, flush=True)
+        devs = lane_devices(devices) if pool is None else None
+        ident = identity(st.dtype, devs[0]) if pool is None else pool.identity(st.dtype)
+        fingerprint = claim_out_dir(st, out_dir, force)
+        order = cell_order(st, plan, out_dir)
+        manifest = Manifest(out_dir, SWEEP_LAYOUT)  # every file written below is recorded there
+        store = ChunkStore(os.path.join(out_dir, "chunks"), ident, fingerprint, manifest)
+        os.makedirs(store.dir, exist_ok=True)
+        runner = _Chunks(st, plan, store, order, devs, progress, stream, report, pool)
+        t = _lap(report, "plan", t)
+        parts = runner.run(list(range(runner.n)), announce=True)
+        t = _lap(report, "chunks", t)
+        ds = assemble(st, out_dir, [parts[c] for c in range(runner.n)], plan.cfg, plan.flat, devs, order,
+                      identity=store.identity, record=manifest,
+                      device=None if pool is None else pool.device_text(st.dtype))
+        t = _lap(report, "write", t)
+    if heatmaps:
         from . import heatmaps as H  # matplotlib only when drawing
 
         H.study_heatmaps(ds, os.path.join(out_dir, "heatmaps"), st, write=manifest.write)
@@ -202,6 +205,7 @@ class _Chunks:
     progress: bool
     stream: object
     report: RunReport
+    pool: object = None  # a cluster's Pool: the chunks are computed there
 
     @property
     def n(self) -> int:
@@ -232,6 +236,9 @@ class _Chunks:
         units = R.progress_units(cfg)
         lanes = min(self.st.chunk, self.st.n_cells)
         speed = cells_speed(lanes / units) if cfg.auto or cfg.stiff else lane_steps_speed(lanes * cfg.n_steps / units)
+        if self.pool is not None:  # the bar counts whole chunks there
+            self._on_cluster(todo, out, lambda chunks_per_s: speed(chunks_per_s * units))
+            return out
         bar = Progress(len(todo) * units, speed, enabled=self.progress and bool(todo), stream=self.stream)
         kill_after = int(os.environ.get("BLFDSC_TEST_KILL_AFTER_CHUNKS", "0"))  # test hook: a real kill -9
         for j, (c, why) in enumerate(todo):
@@ -252,40 +259,40 @@ class _Chunks:
         bar.close()
         return out
 
-    def compute(self, c: int, progress) -> dict:
-        """Run chunk ``c`` (padded to the chunk's lane count with copies of its first cell) and save it.
-        A study with ``sensitivities`` runs its chunks through the sensitivity program (the metrics and
-        ``d_<metric>_d_<name>`` from one jvp per direction, on one device, progress per chunk)."""
+    def _on_cluster(self, todo, out: dict, speed) -> None:
+        """Compute the chunks ``todo`` as the cluster's tasks, saving each here as it arrives; the
+        bar advances a chunk at a time, in the order they complete."""
+        bar = Progress(len(todo), speed, enabled=self.progress and bool(todo), stream=self.stream)
+
+        def on_result(c, arrays, meta):
+            cells = self.cells(c)
+            out[c] = {k: v[: len(cells)] for k, v in arrays.items()}
+            self.store.save(c, cells, out[c])
+            self.report.computed += 1
+            self.report.tasks.append({"chunk": c, **{k: v for k, v in meta.items() if k != "identity"}})
+            bar.update(len(self.report.tasks), note=f"chunk {c + 1}/{self.n} from {meta['worker']}")
+
+        say = (lambda msg: print(msg, file=self.stream or sys.stderr, flush=True)) if self.progress else None
+        try:
+            self.pool.run(self.st, ((c, self.lanes(c)) for c, _ in todo), on_result, self.st.sensitivities, say=say)
+        finally:
+            bar.close()
+
+    def lanes(self, c: int) -> dict:
+        """The canonical arrays of chunk ``c``'s lanes: its cells, padded to the chunk's lane count
+        with copies of its first cell (whose results are dropped)."""
         cells = self.cells(c)
         lanes = min(self.st.chunk, self.st.n_cells)
         idx = np.concatenate([cells, np.full(lanes - len(cells), cells[0])])
-        flat = {k: v[idx] for k, v in self.plan.flat.items()}
-        if self.st.sensitivities:  # one traced run per direction, on one device (sim.sensitivity)
-            from ..sim.sensitivity import run_flat_with_sensitivities
+        return {k: v[idx] for k, v in self.plan.flat.items()}
 
-            out = R.mask_invalid(run_flat_with_sensitivities(flat, self.plan.cfg, self.st.sensitivities),
-                                 R.invalid_reasons(flat, self.plan.cfg.reference))
-            units = R.progress_units(self.plan.cfg)
-            progress(units, units)
-        else:
-            out, _ = R.run_flat(flat, self.plan.cfg, progress=progress, devices=self.devs)
+    def compute(self, c: int, progress) -> dict:
+        """Run chunk ``c`` (:meth:`lanes`) here and save it.  A study with ``sensitivities`` runs its
+        chunks through the sensitivity program (the metrics and ``d_<metric>_d_<name>`` from one jvp
+        per direction, on one device, progress per chunk)."""
+        cells = self.cells(c)
+        out = C.compute_lanes(self.lanes(c), self.plan.cfg, self.st.sensitivities, devices=self.devs,
+                              progress=progress)
         arrays = {k: v[: len(cells)] for k, v in out.items()}
         self.store.save(c, cells, arrays)
         return arrays
-
-
-def _wait_for_chunks(paths, timeout_s, progress, stream):
-    """Block until every chunk file exists (other processes of a distributed sweep write them)."""
-    t0 = time.perf_counter()
-    said = False
-    while True:
-        missing = [p for p in paths if not os.path.exists(p)]
-        if not missing:
-            return
-        if timeout_s is not None and time.perf_counter() - t0 > timeout_s:
-            raise StudyError(f"{len(missing)} chunk(s) from other processes did not appear within {timeout_s:g} s "
-                             f"(first: {missing[0]})")
-        if progress and not said:
-            print(f"waiting for {len(missing)} chunk(s) from the other processes", file=stream or sys.stderr)
-            said = True
-        time.sleep(0.5)

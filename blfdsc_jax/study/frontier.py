@@ -320,36 +320,61 @@ def plan_frontier(fs: FrontierSpec) -> FrontierPlan:
                         min(int(st.chunk), st.n_cells * fs.scan))
 
 
-def _run(fs, plan, cells, values, devices, progress):
+def _run(fs, plan, cells, values, devices, progress, pool=None, say=None):
     """Batched rollouts of (cell, value) pairs, in chunks of ``plan.lanes`` (the last padded with
-    copies of its first pair, whose results are dropped); returns (holds, known, status) per pair."""
+    copies of its first pair, whose results are dropped); returns (holds, known, status) per pair.
+    ``pool``: a cluster (:class:`.cluster.Pool`) whose workers run the chunks, all of them at once
+    (``say``: told when a worker leaves it)."""
     cells, values = np.asarray(cells), np.asarray(values, float)
-    parts = []
+    batches = []
     for lo in range(0, len(cells), plan.lanes):
         n = min(plan.lanes, len(cells) - lo)
         idx = np.concatenate([np.arange(lo, lo + n), np.full(plan.lanes - n, lo)])
         flat = {k: np.asarray(v)[cells[idx]] for k, v in plan.flat.items()}
         flat[fs.along] = values[idx]
-        out, _ = R.run_flat(flat, plan.cfg, devices=devices, progress=progress)
-        holds, known = evaluate(fs.terms, out)
-        parts.append((holds[:n], known[:n], np.asarray(out["status"], np.int32)[:n]))
+        batches.append((lo, n, flat))
+    outs = {}
+    if pool is None:
+        for lo, n, flat in batches:
+            outs[lo], _ = R.run_flat(flat, plan.cfg, devices=devices, progress=progress)
+    else:
+        pool.run(fs.study, ((lo, flat) for lo, _, flat in batches),
+                 lambda lo, out, meta: outs.__setitem__(lo, out), what="batch", say=say)
+    parts = []
+    for lo, n, _ in batches:
+        holds, known = evaluate(fs.terms, outs[lo])
+        parts.append((holds[:n], known[:n], np.asarray(outs[lo]["status"], np.int32)[:n]))
     return tuple(np.concatenate(a) for a in zip(*parts))
 
 
 def run_frontier(fs: FrontierSpec, out_dir: str, *, force: bool = False, devices=None,
-                 progress: Callable | None = None, plots: bool = True):
+                 progress: Callable | None = None, plots: bool = True, cluster=None):
     """Run (or resume) a frontier into ``out_dir``; returns the xarray Dataset (also frontier.nc).
 
-    ``progress(message)`` is told what each stage does (the scan, each bisection iteration)."""
+    ``progress(message)`` is told what each stage does (the scan, each bisection iteration).
+    ``cluster``: run the scan's and every iteration's chunks as the tasks of a Dask cluster
+    (:mod:`.cluster`; a spec text or a ``distributed.Client``), this process writing everything."""
     plan = plan_frontier(fs)
+    if cluster is not None and devices is not None:
+        raise StudyError("devices: with a cluster each worker splits its chunks over the cores it is given; "
+                         "leave devices unset")
+    from .cluster import session
+
+    with session(cluster) as pool:  # started or joined before anything is written
+        if pool is not None and progress is not None and isinstance(cluster, str):
+            progress(f"cluster: {pool.describe()}")
+        return _run_frontier(fs, plan, out_dir, force, devices, progress, plots, pool)
+
+
+def _run_frontier(fs, plan, out_dir, force, devices, progress, plots, pool):
+    from ..provenance import identity
+
+    ident = identity(plan.cfg.dtype) if pool is None else pool.identity(plan.cfg.dtype)
     try:
         claim(out_dir, FRONTIER_LAYOUT, {"config": fs.config_json(), "title": fs.study.title or fs.study.name},
               force=force)
     except OutDirError as e:
         raise StudyError(str(e)) from None
-    from ..provenance import identity
-
-    ident = identity(plan.cfg.dtype)
     manifest = Manifest(out_dir, FRONTIER_LAYOUT)  # every file written below is recorded there
     state_path = os.path.join(out_dir, "state.npz")
     say = progress or (lambda msg: None)
@@ -364,7 +389,7 @@ def run_frontier(fs: FrontierSpec, out_dir: str, *, force: bool = False, devices
         say(f"scan: {plan.n_cells} cells x {fs.scan} values of {fs.along}")
         cells = np.repeat(np.arange(plan.n_cells), fs.scan)
         vals = np.tile(plan.scan_values, plan.n_cells)
-        h, k, s = _run(fs, plan, cells, vals, devices, None)
+        h, k, s = _run(fs, plan, cells, vals, devices, None, pool, progress)
         st.scan_holds, st.scan_known, st.scan_status = (a.reshape(plan.n_cells, fs.scan) for a in (h, k, s))
         (st.cell, st.crossing, st.lo, st.hi, st.holds_lo, st.status_lo, st.status_hi,
          st.resolved) = brackets_from_scan(st.scan_holds, st.scan_known, st.scan_status, plan.scan_values)
@@ -379,7 +404,7 @@ def run_frontier(fs: FrontierSpec, out_dir: str, *, force: bool = False, devices
             break
         say(f"bisection {st.iterations + 1}: {idx.size} bracket(s), widest {float(np.max(width[idx])):.3g}")
         mid = 0.5 * (st.lo[idx] + st.hi[idx])
-        h, k, s = _run(fs, plan, st.cell[idx], mid, devices, None)
+        h, k, s = _run(fs, plan, st.cell[idx], mid, devices, None, pool, progress)
         same = h == st.holds_lo[idx]
         lo_side = k & same
         hi_side = k & ~same
@@ -392,7 +417,7 @@ def run_frontier(fs: FrontierSpec, out_dir: str, *, force: bool = False, devices
         st.iterations += 1
         st.rollouts += int(idx.size)
         st.save(state_path, ident, manifest)
-    ds = frontier_dataset(fs, plan, st)
+    ds = frontier_dataset(fs, plan, st, ident)
     manifest.write(os.path.join(out_dir, "frontier.nc"), bytes(ds.to_netcdf(engine="scipy", format="NETCDF3_64BIT")))
     if plots:
         from .frontier_plots import frontier_plots
@@ -401,8 +426,9 @@ def run_frontier(fs: FrontierSpec, out_dir: str, *, force: bool = False, devices
     return ds
 
 
-def frontier_dataset(fs: FrontierSpec, plan: FrontierPlan, st: State):
-    """The labeled result: the other axes, a ``crossing`` dimension, and the scan."""
+def frontier_dataset(fs: FrontierSpec, plan: FrontierPlan, st: State, ident: dict | None = None):
+    """The labeled result: the other axes, a ``crossing`` dimension, and the scan; ``ident``: what
+    computed it (default this process, :func:`blfdsc_jax.provenance.identity`)."""
     import xarray as xr
 
     from ..provenance import identity
@@ -454,7 +480,7 @@ def frontier_dataset(fs: FrontierSpec, plan: FrontierPlan, st: State):
                 **({"dt_max": float(cfg.dt_max)} if cfg.auto else {}),
                 **({"rtol": float(cfg.rtol), "atol": float(cfg.atol), "sample_dt": float(cfg.sample_dt)}
                    if cfg.stiff else {}),
-                **identity(cfg.dtype)}
+                **(ident or identity(cfg.dtype))}
     return ds
 
 
@@ -477,13 +503,14 @@ def load_frontier(path: str):
 def frontier(along: str, lo: float, hi: float, *, outcome: str = "ok", tol: float = 1e-3, scan: int = 9,
              axes: Mapping | None = None, sets: Mapping | None = None, preset: str = "paper",
              reference: str = "involute", horizon: float = 10.0, out: str | None = None, devices=None,
-             **sim_options):
+             cluster=None, **sim_options):
     """Where ``outcome`` changes along ``along`` in [lo, hi], for every cell of ``axes`` (name →
     axis spec, as ``--axis``) with ``sets`` fixed: the Python form of ``blfdsc frontier``.
 
     ``sim_options``: the study's simulation settings (``scheme``, ``dt``, ``dt_max``, ``rtol``,
-    ``atol``, ``sample_dt``, ``dtype``, ``check_every``, ``chunk``).  Written to ``out`` (resumable)
-    or, without it, to a temporary directory; returns the dataset.
+    ``atol``, ``sample_dt``, ``dtype``, ``check_every``, ``chunk``).  ``cluster``: run the batches on
+    a Dask cluster (a spec text or a ``distributed.Client``, as :func:`run_frontier`).  Written to
+    ``out`` (resumable) or, without it, to a temporary directory; returns the dataset.
     """
     import tempfile
 
@@ -498,6 +525,6 @@ def frontier(along: str, lo: float, hi: float, *, outcome: str = "ok", tol: floa
     st.sets = {k: parse_set_value(k, v) for k, v in (sets or {}).items()}
     fs = FrontierSpec(along=along, lo=float(lo), hi=float(hi), study=st, outcome=outcome, tol=tol, scan=scan)
     if out is not None:
-        return run_frontier(fs, out, devices=devices)
+        return run_frontier(fs, out, devices=devices, cluster=cluster)
     with tempfile.TemporaryDirectory(prefix="blfdsc-frontier-") as tmp:
-        return run_frontier(fs, os.path.join(tmp, "frontier"), devices=devices, plots=False)
+        return run_frontier(fs, os.path.join(tmp, "frontier"), devices=devices, plots=False, cluster=cluster)
