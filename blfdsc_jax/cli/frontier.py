@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 import sys
 
 from .common import UsageError, make_out_dir, parse_number
-from .sweep import build_study, device_text, setup_devices, study_args
+from .sweep import build_study, cluster_session, setup_devices, study_args, where_text
 
 
 def add_parser(sub):
@@ -30,6 +31,7 @@ def run(args) -> int:
     from ..study import frontier as F, spec as S
 
     n_devices = setup_devices(args)
+    stack = contextlib.ExitStack()  # the cluster, closed when the run ends however it ends
     try:
         st = build_study(args, default_study=None)
         along = rng = None
@@ -49,19 +51,22 @@ def run(args) -> int:
         if st.name == "cli":
             st.name = f"frontier_{fs.along}"
         out = args.out or os.path.join("out", st.name)
+        pool = stack.enter_context(cluster_session(args))  # started or joined before anything is written
         make_out_dir(out)  # before anything runs or is printed
         say = (lambda msg: None) if args.quiet else (lambda msg: print(msg, file=sys.stderr, flush=True))
         if st.sensitivities:
             say(f"note: the study's sensitivities ({', '.join(st.sensitivities)}) are computed by sweep, not by frontier")
         say(f"frontier of '{fs.outcome}' along {fs.along} in [{fs.lo:g}, {fs.hi:g}] (tol {fs.tol:g}, scan {fs.scan}) "
-            f"over {st.n_cells} cell(s), {st.horizon:g} s at {st.dt_text}, on {device_text(n_devices)} -> {out}")
-        ds = F.run_frontier(fs, out, force=args.force, devices=n_devices, progress=say)
+            f"over {st.n_cells} cell(s), {st.horizon:g} s at {st.dt_text}, on {where_text(pool, n_devices)} -> {out}")
+        ds = F.run_frontier(fs, out, force=args.force, devices=None if pool else n_devices, progress=say, cluster=pool)
     except S.StudyError as e:
         raise UsageError(str(e)) from None
     except KeyboardInterrupt:
         print("blfdsc: interrupted; the frontier's state is kept (state.npz): run the same command again to resume",
               file=sys.stderr)
         return 130
+    finally:
+        stack.close()
     print("\n".join(summary(ds, out)))
     return 0
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import argparse
+import contextlib
 import os
 import sys
 
@@ -18,9 +20,7 @@ def add_parser(sub):
     s.add_argument("--sensitivity", action="append", metavar="NAME",
                    help="also compute d(metric)/d(NAME) of every smooth metric into the dataset as d_<metric>_d_<NAME> "
                         "(repeatable; replaces the study's sensitivities; one device, README Sensitivities)")
-    s.add_argument("--distributed", action="store_true",
-                   help="call jax.distributed.initialize() first: every process of the job runs its share of the "
-                        "chunks into the shared --out (README, Scaling out)")
+    s.add_argument("--distributed", action="store_true", help=argparse.SUPPRESS)  # replaced by --cluster: says so
 
 
 def study_args(s, what: str) -> None:
@@ -40,6 +40,10 @@ def study_args(s, what: str) -> None:
     s.add_argument("--chunk", default=None, metavar="N", help="lanes per compiled call (default 1024)")
     s.add_argument("--devices", default="auto", metavar="N|auto",
                    help="devices to split each chunk over (default auto: every GPU, or one CPU device per core)")
+    s.add_argument("--cluster", default=None, metavar="SPEC",
+                   help=f"run the chunks as tasks of a Dask cluster: local:N (N worker processes here), tcp://HOST:PORT "
+                        f"or a scheduler file (scheduler.json); this process writes the {what} (README, Devices and "
+                        "scaling out)")
     s.add_argument("--force", action="store_true",
                    help=f"replace an output directory holding another {what} (removes only the files the {what} "
                         "recorded in its manifest.json and nobody changed since; a directory holding anything else, "
@@ -66,15 +70,53 @@ def setup_devices(args):
     from ..sim.devices import use_cpu_devices
 
     want = parse_devices(args.devices)
+    check_cluster_args(args)
     use_cpu_devices(want)
-    if getattr(args, "distributed", False):
-        import jax
-
-        jax.distributed.initialize()  # cluster settings from the environment (SLURM, ...) or JAX_* variables
     if want == "auto":
         return None
     _check_cpu_count(want)
     return want
+
+
+def check_cluster_args(args) -> None:
+    """``--cluster``: its spec's form (before anything runs), and no ``--devices`` beside it; the
+    retired ``--distributed`` says what replaced it."""
+    if getattr(args, "distributed", False):
+        raise UsageError("--distributed was replaced by --cluster (local:N, tcp://HOST:PORT or a scheduler file; "
+                         "README, Devices and scaling out)")
+    if args.cluster is None:
+        return
+    from ..study import cluster as C, spec as S
+
+    try:
+        C.parse_spec(args.cluster)
+    except S.StudyError as e:
+        raise UsageError(str(e)) from None
+    if args.devices != "auto":
+        raise UsageError("--devices applies to a run in this process; with --cluster each worker splits its chunks over "
+                         "the cores it is given")
+
+
+@contextlib.contextmanager
+def cluster_session(args):
+    """The cluster of ``--cluster`` (a :class:`blfdsc_jax.study.cluster.Pool`, None without it),
+    started or joined here and closed at the end; its failures are one line."""
+    from ..study import cluster as C, spec as S
+
+    try:
+        pool = C.open_pool(args.cluster)
+    except S.StudyError as e:
+        raise UsageError(str(e)) from None
+    try:
+        yield pool
+    finally:
+        if pool is not None:
+            pool.close()
+
+
+def where_text(pool, n_devices) -> str:
+    """What the chunks run on, for the opening line."""
+    return pool.describe() if pool is not None else device_text(n_devices)
 
 
 def _check_cpu_count(n: int) -> None:
@@ -137,21 +179,23 @@ def run(args) -> int:
 
     n_devices = setup_devices(args)
     report, out = E.RunReport(), None
+    stack = contextlib.ExitStack()  # the cluster, closed when the run ends however it ends
     try:
         st = build_study(args)
         plan = E.plan_study(st)  # every check (also: some cell is valid) before anything is printed or written
         out = args.out or os.path.join("out", st.name)
+        pool = stack.enter_context(cluster_session(args))  # started or joined before anything is written
         make_out_dir(out)  # before anything runs or is printed
         if not args.quiet:
             print(f"sweep {st.name}: {st.n_cells} cells ({' x '.join(f'{a.name}[{len(a.values)}]' for a in st.axes) or 'one cell'}), "
                   f"{st.horizon:g} s at {st.dt_text}, {st.dtype}, chunks of {min(st.chunk, st.n_cells)} lanes "
-                  f"on {device_text(n_devices)} -> {out}",
+                  f"on {where_text(pool, n_devices)} -> {out}",
                   file=sys.stderr, flush=True)
             for a in st.axes:
                 if a.note:
                     print(f"note: {a.note}", file=sys.stderr)
-        ds = E.run_study(st, out, force=args.force, progress=not args.quiet, devices=n_devices, plan=plan,
-                         report=report)
+        ds = E.run_study(st, out, force=args.force, progress=not args.quiet, devices=None if pool else n_devices,
+                         cluster=pool, plan=plan, report=report)
     except S.StudyError as e:
         raise UsageError(str(e)) from None
     except KeyboardInterrupt:
@@ -161,6 +205,8 @@ def run(args) -> int:
         print(f"blfdsc: interrupted; the {done} finished chunk(s) of {report.chunks} in {os.path.join(out, 'chunks')} "
               "are kept: run the same command again to resume", file=sys.stderr)
         return 130
+    finally:
+        stack.close()
     print("\n".join(summary(ds, st, out, report)))
     return 0
 
