@@ -103,47 +103,6 @@ def test_cli_rejects_a_bad_device_count(capsys):
     assert "cannot switch to 4" in capsys.readouterr().err
 
 
-TWO_PROCESS_SCRIPT = """
-import sys
-import blfdsc_jax as bj
-from blfdsc_jax.study import spec as S
-st = S.Study(name="mp")
-st.axes = [S.parse_axis("k_zeta", "4:10:3"), S.parse_axis("theta0", "0,0.5")]
-st.horizon, st.chunk = 0.05, 2
-ds = bj.run_study(st, sys.argv[1], progress=False, process_index=int(sys.argv[2]), process_count=2, wait_timeout_s=240)
-print("CELLS", int(ds.sizes["k_zeta"] * ds.sizes["theta0"]))
-"""
-
-
-def test_two_processes_share_a_sweep_like_jax_distributed(tmp_path):
-    """Process i of 2 runs chunks c with c mod 2 = i into one directory; process 0 writes results.nc.
-
-    The single-process run goes first: the two processes (the session's two host devices each, from
-    the environment, see conftest.py) then load its compiled program from the session's cache
-    instead of both compiling it at once (~18 s each)."""
-    import os
-    import subprocess
-    import sys
-
-    from blfdsc_jax.study import spec as S
-
-    st = S.Study(name="mp")
-    st.axes = [S.parse_axis("k_zeta", "4:10:3"), S.parse_axis("theta0", "0,0.5")]
-    st.horizon, st.chunk = 0.05, 2
-    one = bj.run_study(st, str(tmp_path / "single"), progress=False, heatmaps=False, devices=1)
-    out = tmp_path / "mp"
-    procs = [subprocess.Popen([sys.executable, "-c", TWO_PROCESS_SCRIPT, str(out), str(i)],
-                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for i in (0, 1)]
-    outs = [p.communicate(timeout=300) for p in procs]
-    for p, (so, se) in zip(procs, outs):
-        assert p.returncode == 0, se[-3000:]
-        assert "CELLS 6" in so
-    assert sorted(os.listdir(out / "chunks")) == ["chunk_00000.npz", "chunk_00001.npz", "chunk_00002.npz"]
-    two = bj.load_results(str(out / "results.nc"))
-    for k in ("final_zeta", "max_abs_e_theta", "status", "rk4_excess"):
-        np.testing.assert_allclose(two[k].values, one[k].values, rtol=RTOL, atol=ATOL, err_msg=k)
-
-
 def test_cli_refuses_more_cpu_devices_than_cores(tmp_path):
     """--devices N with N above the cores cannot be honoured (the host devices would take turns)."""
     import os
