@@ -166,9 +166,15 @@ class Pool:
         if spec.kind == "local":
             from ..sim.devices import cpu_cores
 
-            lc = distributed.LocalCluster(n_workers=spec.value, threads_per_worker=max(1, cpu_cores() // spec.value),
-                                          processes=True, host="127.0.0.1", dashboard_address="127.0.0.1:0",
-                                          silence_logs=logging.ERROR)  # a lost worker is said by Pool.run
+            try:
+                lc = distributed.LocalCluster(n_workers=spec.value,
+                                              threads_per_worker=max(1, cpu_cores() // spec.value), processes=True,
+                                              host="127.0.0.1", dashboard_address="127.0.0.1:0",
+                                              silence_logs=logging.ERROR)  # a lost worker is said by Pool.run
+            except RuntimeError as e:  # "Nanny failed to start": most often a script without the main guard
+                raise StudyError(f"cluster: {spec.text} could not start its worker processes ({e}); a script "
+                                 "that starts one needs the if __name__ == \"__main__\": guard (they are spawned "
+                                 "and import the main module)") from None
             try:
                 return cls(distributed.Client(lc), lc, spec.text)
             except BaseException:
