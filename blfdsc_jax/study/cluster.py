@@ -18,9 +18,10 @@ chunks at most and the others keep taking new ones.
 takes no second chunk while one runs) and splits its lanes over one JAX host device per core it is
 given: its Dask ``nthreads`` (``LocalCluster``'s ``threads_per_worker``, ``dask worker --nthreads``,
 ``SLURMCluster(cores=...)`` with one process), at most the cores its affinity allows.  The count is
-set (``jax_num_cpu_devices``) before the worker's first JAX computation; where ``XLA_FLAGS`` already
-forces a host device count (the test suite's two), that count is kept and the chunk uses
-``min(cores, count)`` of the devices.  A GPU worker uses every GPU it sees.
+set (``jax_num_cpu_devices``) before the worker's first JAX computation, and XLA's thread pools are
+sized to those cores too (:func:`_thread_pools_sized`); where ``XLA_FLAGS`` already forces a host
+device count (the test suite's two), that count is kept and the chunk uses ``min(cores, count)`` of
+the devices.  A GPU worker uses every GPU it sees.
 
 **The same compiled program.**  A worker builds a program once per process (the in-memory cache of
 :func:`blfdsc_jax.sim.schemes.compiled`, keyed by the program, which a worker rebuilds from the
@@ -374,8 +375,35 @@ def _worker_devices():
             use_cpu_devices(cores)
     import jax
 
-    _WORKER["devices"] = min(cores, jax.local_device_count()) if jax.default_backend() == "cpu" else None
+    with _thread_pools_sized(cores):
+        backend = jax.default_backend()  # creates the backends (and their thread pools)
+    _WORKER["devices"] = min(cores, jax.local_device_count()) if backend == "cpu" else None
     return _WORKER["devices"]
+
+
+@contextlib.contextmanager
+def _thread_pools_sized(cores: int):
+    """Create JAX's backends inside this block with thread pools of ``cores`` threads, not one per
+    core of the machine: XLA sizes its CPU pools by the creating thread's affinity mask, so the mask
+    is narrowed to ``cores`` CPUs meanwhile, then every thread of the process (the pools' included)
+    gets the whole mask back, free to run on any core.  Without it two one-core workers on two
+    cores each ran a two-thread pool: stiff 512-cell sweep, one worker's process, 23-28 s of CPU
+    against 17.6-18.8 s with the pool sized (wall = CPU then), measured on this 2-core machine."""
+    try:
+        allowed = os.sched_getaffinity(0)
+    except (AttributeError, OSError):  # pragma: no cover - not Linux
+        yield
+        return
+    if cores >= len(allowed):
+        yield
+        return
+    try:
+        os.sched_setaffinity(0, set(sorted(allowed)[:cores]))  # this thread only (Linux: per task)
+        yield
+    finally:
+        for tid in os.listdir("/proc/self/task"):
+            with contextlib.suppress(OSError):
+                os.sched_setaffinity(int(tid), allowed)
 
 
 def _xla_counts() -> dict:
