@@ -149,3 +149,23 @@ def test_located_bench_reports_its_three_rows(tmp_path):
     assert set(rows) == {"stiff", "stiff rtol 1e-5", "rk4 auto"} and all(r["ms_per_rollout"] > 0 for r in rows.values())
     cp = subprocess.run([sys.executable, script, "--repeat", "0"], capture_output=True, text=True, timeout=120, cwd=REPO)
     assert cp.returncode == 2 and "--repeat" in cp.stderr
+
+
+@pytest.mark.slow  # the stiff scheme's 8-lane programs, in this process and in two workers
+def test_cluster_bench_reports_both_settings(tmp_path):
+    """`python benchmarks/cluster_bench.py` (benchmarks/README.md, "Dask cluster") runs as a script
+    at a smoke size and reports, for both settings, in-process and local:2 wall and CPU seconds and
+    the cluster's speed, with the workers' busy seconds; bad sizes are refused."""
+    script = os.path.join(REPO, "benchmarks", "cluster_bench.py")
+    out = tmp_path / "cluster.json"
+    cp = subprocess.run([sys.executable, script, "--k", "2", "--theta", "4", "--horizon", "0.05", "--chunk", "4",
+                         "--repeat", "1", "--json", str(out)], capture_output=True, text=True, timeout=900, cwd=REPO)
+    assert cp.returncode == 0, cp.stderr[-2000:]
+    res = json.loads(out.read_text())
+    for setting in ("end_to_end", "steady"):
+        r = res[setting]
+        assert _positive(r["cluster_speed"]) and all(_positive(r[m]["wall_s"]) and _positive(r[m]["cpu_s"])
+                                                     for m in ("in-process", "local:2"))
+    assert res["steady"]["local:2"]["tasks"] == 2 and len(res["steady"]["local:2"]["worker_busy_s"]) >= 1
+    cp = subprocess.run([sys.executable, script, "--chunk", "0"], capture_output=True, text=True, timeout=120, cwd=REPO)
+    assert cp.returncode == 2 and "--chunk" in cp.stderr
