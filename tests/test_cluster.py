@@ -226,10 +226,10 @@ def test_bad_cluster_specs_one_line_exit_2_nothing_written(command, tmp_path, ca
             assert not out.exists(), argv
 
 
-def test_distributed_says_what_replaced_it(tmp_path, capsys):
+def test_distributed_is_gone(tmp_path, capsys):
+    """--distributed (jax.distributed, a fixed split, polling) was replaced by --cluster."""
     assert main(["sweep", *AXES, *FAST, "--distributed", "--out", str(tmp_path / "o")]) == 2
-    assert capsys.readouterr().err.strip() == ("blfdsc: error: --distributed was replaced by --cluster (local:N, "
-                                               "tcp://HOST:PORT or a scheduler file; README, Devices and scaling out)")
+    assert capsys.readouterr().err.strip() == "blfdsc: error: unrecognized arguments: --distributed"
     assert not (tmp_path / "o").exists()
 
 

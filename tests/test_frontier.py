@@ -81,7 +81,7 @@ def _fake_frontier(monkeypatch, tmp_path, capsys, statuses, *argv):
 
 
 def test_the_summary_says_where_invalid_values_bound_the_search(monkeypatch, tmp_path, capsys):
-    """The README promises invalid values inside the range "bound the search and are said so": the cell's
+    """docs/guide/frontiers.md promises invalid values inside the range "bound the search and are said so": the cell's
     line says where, also when nothing changes in the valid part (k_zeta = -1:4, or theta0 = 0:2 with the
     stiff scheme, said "the cell: no change" with bounded_by_invalid True)."""
     rk4 = lambda th: OK if th <= 1.25 else UNR if th < np.pi / 2 else INV  # noqa: E731  (the issue's scan)
@@ -143,6 +143,26 @@ def test_frontier_matches_the_independent_reference(escape_frontier):
                                method="LSODA", rtol=1e-10, atol=1e-10)
     assert not r["outcome_lo"] and r["outcome_hi"]
     assert max(lo, r["lo"]) <= min(hi, r["hi"]), (lo, hi, r["lo"], r["hi"])
+
+
+def test_the_readme_states_the_bracket_the_frontier_finds(escape_frontier):
+    """The docs' frontier example (docs/guide/frontiers.md) gives the boundary its command found (scan 9, 8 bisections): this
+    run of the same search (scan 5, fewer rollouts) must find an overlapping bracket, each within
+    its tolerance (before: the README said "k_ζ ≈ 1.9", outside both)."""
+    import re
+
+    readme = open(os.path.join(os.path.dirname(os.path.dirname(__file__)), "docs", "guide", "frontiers.md"),
+                  encoding="utf-8").read()
+    cmd = "`blfdsc frontier --along k_zeta=0.5:4 --set theta0=0 --horizon 2 --scheme stiff`"
+    said = re.search(re.escape(cmd) + r' finds the\s+filter-escape boundary of the paper gains: "boundary k_zeta in '
+                     r'\[([0-9.]+), ([0-9.]+)\]" over 2 s', readme)
+    assert said, "the docs' frontier example"
+    lo, hi = float(said.group(1)), float(said.group(2))
+    _, ds = escape_frontier
+    ours = ds.isel(crossing=0)
+    a, b = float(ours["frontier_lo"]), float(ours["frontier_hi"])
+    assert hi - lo <= 1e-3 * max(1.0, hi) and b - a <= 1e-3 * max(1.0, b)
+    assert max(lo, a) <= min(hi, b), (lo, hi, a, b)
 
 
 def test_frontier_resumes_from_its_state(escape_frontier, tmp_path):
@@ -238,3 +258,83 @@ def test_runs_go_in_padded_chunks_of_one_lane_count(monkeypatch):
     code = np.round(10 * values + 100 * np.array([0.0, 0.15, 0.3])[cells]).astype(int)
     np.testing.assert_array_equal(status, np.where(code % 2 == 0, OK, ESC))
     np.testing.assert_array_equal(holds, code % 2 == 0)
+
+
+def test_outcome_segments_place_each_change_at_its_bracket():
+    """Where a cell's outcome holds along the searched parameter, from its scan and brackets: a change
+    between known points at the bracket's midpoint, an unresolved bracket the bisection stopped in
+    as an unresolved piece, a change to an unresolved or invalid point half-way (as heatmap cells)."""
+    from blfdsc_jax.study.frontier_plots import outcome_segments
+
+    v = np.arange(7.0)
+    outcome = [0, 1, 1, -1, 0, 1, -1]
+    status = [ESC, OK, OK, UNR, ESC, OK, INV]
+    lo, hi, res = [0.4, 2.0, 4.25, np.nan], [0.5, 4.0, 4.5, np.nan], [True, False, False, False]
+    assert outcome_segments(v, outcome, status, lo, hi, res) == [
+        (0.0, 0.45, "fails"), (0.45, 2.5, "holds"), (2.5, 3.5, "unresolved"), (3.5, 4.25, "fails"),
+        (4.25, 4.5, "unresolved"), (4.5, 5.5, "holds"), (5.5, 6.0, "invalid")]
+
+
+def test_a_window_is_drawn_with_every_crossing_and_the_side_where_it_holds(monkeypatch, tmp_path, capsys,
+                                                                           drawn_figures):
+    """Issue 23: a frontier whose cells cross twice (studies/robustness_frontier: a plant-mass window) was
+    drawn with its first crossing only, as a heatmap over an axis that changes nothing.  Every crossing
+    is marked, pointing to the side where the outcome holds, over the outcome itself (no JAX program:
+    the rollouts are a table, ok in a window of theta0 that depends on k_zeta only)."""
+    from blfdsc_jax.study import canvas
+
+    def window(flat, cfg, devices=None, progress=None):
+        th, kz = np.asarray(flat["theta0"]), np.asarray(flat["k_zeta"])
+        return {"status": np.where((th > 0.1 * kz) & (th < 0.9), OK, ESC).astype(np.int32)}, None
+
+    monkeypatch.setattr(F.R, "run_flat", window)
+    out = tmp_path / "w"
+    assert main(["frontier", "--along", "theta0=0:1.4", "--axis", "k_zeta=1:3:3", "--axis", "A_eta=10,50",
+                 "--horizon", "0.1", "--quiet", "--out", str(out)]) == 0
+    ds = bj.load_frontier(str(out))
+    assert (ds["n_crossings"].values == 2).all() and ds["resolved"].values[..., :2].all()
+    fig = drawn_figures[-1]
+    panels = [ax for ax in fig.axes if ax.get_visible()]
+    assert len(panels) == 2  # one per A_eta (the shorter axis), k_zeta across
+    mids = ds["frontier"].transpose("A_eta", "k_zeta", "crossing").values
+    for p, ax in enumerate(panels):
+        marks = {m: sorted((float(line.get_xdata()[0]), round(float(line.get_ydata()[0]), 9)) for line in ax.lines
+                           if line.get_marker() == m) for m in ("^", "v")}
+        # the lower crossing: ok holds above it (^); the upper one: below it (v); every cell, both
+        assert marks["^"] == [(k, round(float(mids[p, i, 0]), 9)) for i, k in enumerate((1.0, 2.0, 3.0))]
+        assert marks["v"] == [(k, round(float(mids[p, i, 1]), 9)) for i, k in enumerate((1.0, 2.0, 3.0))]
+        assert ax.get_ylim() == (0.0, 1.4) and ax.get_xlabel() == canvas.label("k_zeta")
+    assert panels[0].get_ylabel() == canvas.label("theta0")
+    assert [ax.get_title() for ax in panels] == [canvas.value_label("A_eta", a) for a in (10.0, 50.0)]
+    legend = [t.get_text() for t in fig.legends[0].get_texts()]
+    assert legend == ["'ok' holds", "'ok' fails", "crossing (its bracket): 'ok' holds above it",
+                      "crossing (its bracket): 'ok' holds below it"]
+    title = " ".join(fig.get_suptitle().split())
+    assert r"where 'ok' holds along the initial pitch $\theta(0)$, every crossing marked" in title
+    assert (out / "plots" / "frontier.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_a_sampled_probability_agrees_with_the_frontier(escape_frontier, tmp_path, capsys):
+    """A known answer for a Monte-Carlo design: with k_zeta ~ uniform(0.5, 4) (theta0 = 0, 2 s, stiff
+    scheme, chunks of 5 lanes: the frontier's own program), the run is ok exactly above the filter-
+    escape boundary k* the frontier located, so P(ok) = (4 - k*)/3.5.  Every sample must fall on its
+    side of the bracket, and the Clopper-Pearson interval must hold the true probability."""
+    import json
+
+    _, ds = escape_frontier
+    first = ds.isel(crossing=0)
+    lo, hi = float(first["frontier_lo"]), float(first["frontier_hi"])
+    out = tmp_path / "mc"
+    code = main(["sweep", "--sample", "k_zeta=uniform:0.5:4", "--set", "theta0=0", "--horizon", "2", "--scheme",
+                 "stiff", "--samples", "16", "--seed", "5", "--chunk", "5", "--quiet", "--out", str(out)])
+    assert code == 0, capsys.readouterr().err
+    res = bj.load_results(str(out))
+    k, status = res["k_zeta"].values, res["status"].values
+    assert np.all(status[k > hi] == OK) and np.all(status[k < lo] == ESC)
+    assert not np.any((k >= lo) & (k <= hi))  # no sample inside the (1e-3 wide) bracket: every one is decided
+    cell = json.loads((out / "summary.json").read_text())["cells"][0]
+    ok = cell["status"]["ok"]
+    assert ok["of"] == 16 and ok["count"] == int((k > hi).sum())
+    p_lo, p_hi = (4 - hi) / 3.5, (4 - lo) / 3.5  # the true P(ok), to the bracket's width
+    assert ok["ci95"][0] <= p_lo and p_hi <= ok["ci95"][1], (ok, p_lo, p_hi)
+    capsys.readouterr()

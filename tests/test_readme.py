@@ -1,10 +1,14 @@
-"""Every snippet of the READMEs (README.md, studies/README.md) and every example study file runs.
+"""Every snippet of the documentation (README.md, studies/README.md and the site's pages docs/**/*.md)
+and every example study file runs.
 
-The blocks are found by their fence language, not by their text, so the READMEs may be rewritten
-freely:
+The blocks are found by their fence language, not by their text, so the pages may be rewritten
+freely.  Each block is in one file only (docs/index.md includes README's sections with
+pymdownx.snippets' ``--8<--`` lines, which are no blocks here), so none runs twice:
 
 * ```python blocks: each runs in a fresh interpreter (cwd a temporary directory, this checkout
-  first on ``sys.path``) and must exit 0.  A slow snippet should use a short horizon itself.
+  first on ``sys.path``) and must exit 0.  A slow snippet should use a short horizon itself.  A
+  ``print(...)`` line with a comment says what it prints: ``print(x.shape)  # (2, 3)``, or
+  ``# (2, 3): why`` (the output, then ``: `` and words); the output must be exactly that.
 * ```toml blocks: each is written to a file and run as
   ``blfdsc sweep FILE --horizon 0.05 --chunk 8 --out TMP --quiet`` (the CLI's ``main``); must exit 0.
 * ``blfdsc ...`` command lines, in ```bash blocks and in inline code spans (e.g. `srun ... blfdsc
@@ -14,9 +18,11 @@ freely:
   directory, are the cheap commands: ``blfdsc simulate ...`` with ``--horizon 0.01`` appended (the
   last ``--horizon`` wins) and ``blfdsc list ...``.  ``sweep`` lines are only parsed (running a study
   is the toml blocks' and the example files' job), and so are ``plot`` lines (they need results)
-  and ``--version``/``--help``.
+  and ``--version``/``--help``.  A command line written in several places is checked once (where it
+  appears first), so the pages may repeat a command at no cost.
 * the example study files ``studies/*.toml``: each runs as ``blfdsc sweep FILE --horizon 0.01
-  --chunk 8 --out TMP --quiet``; studies/default.toml is also what README's first command runs.
+  --chunk 8 --out TMP --quiet`` (a sampled study with ``--samples 8``); studies/default.toml is also
+  what README's first command runs.
 
 Other shell lines (pip, pytest, python benchmarks/...) are not checked.
 """
@@ -36,7 +42,8 @@ from blfdsc_jax.cli.common import UsageError
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 READMES = [p for p in (os.path.join(REPO, "README.md"), os.path.join(REPO, "studies", "README.md"))
-           if os.path.exists(p)]
+           if os.path.exists(p)] + sorted(glob.glob(os.path.join(REPO, "docs", "**", "*.md"), recursive=True))
+"""Every page whose blocks and command lines are checked: the two READMEs and the site's pages."""
 FENCE = re.compile(r"^```([\w+-]*)[^\n]*\n(.*?)^```", re.M | re.S)
 INLINE = re.compile(r"(?<!`)`([^`\n]+)`(?!`)")
 
@@ -81,7 +88,8 @@ def _blfdsc_argvs(line):
 
 
 def _commands():
-    """(id, argument text) of every blfdsc command line in bash blocks and inline code."""
+    """(id, argument text) of every distinct blfdsc command line in bash blocks and inline code, at
+    its first place (a command repeated on another page, or in the tour and the guide, runs once)."""
     out = []
     for where, block in _blocks("bash"):
         for line in _command_lines(block):
@@ -91,7 +99,10 @@ def _commands():
         for m in INLINE.finditer(text):
             where = f"{os.path.relpath(path, REPO)}:{text.count(chr(10), 0, m.start()) + 1}"
             out += [(where, args) for args in _blfdsc_argvs(m.group(1))]
-    return out
+    first = {}
+    for where, args in out:
+        first.setdefault(" ".join(args.split()), (where, args))
+    return list(first.values())
 
 
 COMMANDS = _commands()
@@ -142,9 +153,49 @@ def _env():
     return dict(os.environ, PYTHONPATH=REPO + os.pathsep + os.environ.get("PYTHONPATH", ""))
 
 
+PRINTS = re.compile(r"^(\s*)print\((.*)\)\s+#\s*(.*?)\s*$")
+"""A snippet's ``print(ARGS)  # OUTPUT`` or ``# OUTPUT: words`` line."""
+EXPECT = (
+    "def _readme_prints(where, show, want):\n"
+    "    import contextlib, io\n"
+    "    buf = io.StringIO()\n"
+    "    with contextlib.redirect_stdout(buf):\n"
+    "        show()\n"
+    "    got = buf.getvalue().rstrip('\\n')\n"
+    "    print(got)\n"
+    "    assert got == want, f'{where}: prints {got!r}, its comment says {want!r}'\n")
+
+
+def _checked_prints(where: str, code: str) -> tuple[str, int]:
+    """The snippet with every commented ``print`` checked against its comment (:data:`PRINTS`); the
+    number of prints checked."""
+    path, fence = where.rsplit(":", 1)
+    lines, n = [], 0
+    for i, line in enumerate(code.splitlines()):
+        m = PRINTS.match(line)
+        if m:
+            indent, args, comment = m.groups()
+            at = f"{path}:{int(fence) + 1 + i}"  # the line in the README (the block starts after its fence)
+            line = f"{indent}_readme_prints({at!r}, lambda: print({args}), {comment.split(': ', 1)[0]!r})"
+            n += 1
+        lines.append(line)
+    return EXPECT + "\n".join(lines) + "\n", n
+
+
+def test_a_commented_print_is_checked():
+    code, n = _checked_prints("README.md:10", "import numpy as np\nprint(np.zeros((2, 3)).shape)  # (2, 3): a shape\n")
+    assert n == 1
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0 and proc.stdout == "(2, 3)\n", proc.stderr
+    code, _ = _checked_prints("README.md:10", "print(1 + 1)  # 3\n")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert proc.returncode != 0 and "README.md:11: prints '2', its comment says '3'" in proc.stderr, proc.stderr
+
+
 @pytest.mark.parametrize("where,code", _blocks("python"), ids=[w for w, _ in _blocks("python")])
 def test_python_snippet_runs(where, code, tmp_path):
     env = _env()
+    code, _ = _checked_prints(where, code)
     proc = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, env=env, capture_output=True, text=True,
                           timeout=600)
     assert proc.returncode == 0, f"{where}:\n{proc.stderr[-3000:]}"
@@ -170,7 +221,8 @@ EXAMPLES = sorted(glob.glob(os.path.join(REPO, "studies", "*.toml")))
 def test_example_study_file_runs(path, tmp_path, capsys):
     """Each file as written, over 0.01 s, in chunks of 8 lanes: every file then shares one compiled
     program per scheme (a program's lane count is part of it) instead of compiling its own."""
-    code = main(["sweep", path, "--horizon", "0.01", "--chunk", "8", "--out", str(tmp_path / "out"), "--quiet"])
+    sampled = ["--samples", "8"] if "[sample]" in open(path).read() else []  # a design's 1,024+ points: its own run's
+    code = main(["sweep", path, "--horizon", "0.01", "--chunk", "8", "--out", str(tmp_path / "out"), "--quiet", *sampled])
     err = capsys.readouterr().err
     assert code == 0, f"{os.path.relpath(path, REPO)}: {err}"
 
@@ -211,3 +263,13 @@ def test_study_script_never_replaces_a_file_it_did_not_write(path, tmp_path):
     err = proc.stderr.strip().splitlines()
     assert proc.returncode == 2 and len(err) == 1 and "error:" in err[0], proc.stderr[-2000:]
     assert (out / name).read_text() == "my notes" and sorted(os.listdir(out)) == [name]
+
+
+def test_the_readme_says_trajectories_are_recorded_with_every_step_choice():
+    """It said "Trajectories (record, --plot) need a fixed dt", but dt = "auto" and the stiff scheme
+    record too (tests/test_auto_dt.py and tests/test_stiff.py record with them); the README's own
+    `blfdsc simulate --preset paper --plot out/` runs the stiff scheme's adaptive steps."""
+    text = " ".join(" ".join(open(p, encoding="utf-8").read() for p in READMES).split())
+    assert "need a fixed dt" not in text
+    assert "Trajectories (`record`, `--plot`) work with it as with a fixed step" in text  # choosing-steps.md
+    assert "Every scheme and step records" in text  # cli.md

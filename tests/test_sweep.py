@@ -184,7 +184,7 @@ def test_study_files_in_repo_are_valid():
         if name.endswith(".toml"):
             st = S.load_study(os.path.join(REPO, "studies", name))
             S.check_study(st)
-            assert st.axes
+            assert st.axes or st.sample  # a grid, or a Monte-Carlo design (then perhaps over a grid)
 
 
 def test_axis_spec_parsing():
@@ -312,16 +312,16 @@ def test_sweep_dtype_option_reaches_the_study():
     assert sweep.build_study(args).dtype == "float32"
 
 
-def test_the_readme_study_example_is_a_valid_study():
-    """The ```toml block under "Study files" checks and has valid cells (another test runs the snippets)."""
+def test_the_documented_study_example_is_a_valid_study():
+    """The ```toml example of the study-file guide checks and has valid cells (test_readme.py runs it)."""
     import re
     import tomllib
 
     from blfdsc_jax.study import engine as E
 
-    with open(os.path.join(REPO, "README.md")) as fh:
+    with open(os.path.join(REPO, "docs", "guide", "study-files.md")) as fh:
         text = fh.read()
-    block = re.search(r"### Study files\n\n```toml\n(.*?)```", text, re.S).group(1)
+    block = re.search(r"^```toml\n(.*?)^```", text, re.S | re.M).group(1)
     st = S.study_from_dict(tomllib.loads(block), name="example")
     plan = E.plan_study(st)
     assert (plan.reasons == "").all() and len(st.heatmaps) == 2
@@ -339,3 +339,23 @@ def test_a_scheme_of_the_other_family_drops_the_files_step():
     st = S.Study(axes=[], dt=1e-3, scheme="stiff")
     S.apply_overrides(st, scheme="rodas4")
     assert st.dt == 1e-3
+
+
+def test_a_one_chunk_sweep_s_progress_ends_in_its_true_final_state(tmp_path, capsys):
+    """The bar's last line says done, with a speed (before: "100% ... compiling/warming up  ETA --"
+    when the only report came at the end); a report before the end says warming up, never compiling."""
+    code = main(["sweep", "--axis", "k_zeta=4:10:3", "--set", "theta0=0", "--horizon", "0.02", "--chunk", "3",
+                 "--out", str(tmp_path / "one")])
+    assert code == 0
+    bars = [line for line in capsys.readouterr().err.splitlines() if "%|" in line]
+    assert bars and "100.0%" in bars[-1] and bars[-1].endswith("done"), bars
+    assert "lane-steps/s" in bars[-1] and not any("compiling" in b for b in bars), bars
+
+    import io
+
+    from blfdsc_jax.study.progress import Progress, cells_speed
+
+    stream = io.StringIO()
+    bar = Progress(4, cells_speed(2.0), stream=stream)
+    bar.update(4, note="chunk 1/1")  # done at its first report: no steady speed, the average instead
+    assert stream.getvalue().strip().splitlines()[-1].endswith("cells/s on average  done"), stream.getvalue()

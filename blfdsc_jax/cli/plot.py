@@ -22,7 +22,8 @@ def add_parser(sub):
     p = sub.add_parser("plot", help="redraw a heatmap from saved sweep results, or a frontier's picture (no simulation)")
     p.add_argument("results", metavar="RESULTS",
                    help="results.nc or the sweep's output directory; or frontier.nc or the frontier's output directory "
-                        "(its picture: a line over one other axis, a heatmap over two; no --x/--y/--metric/--at/--reduce)")
+                        "(its picture over one or two other axes: where the outcome holds, every crossing marked; "
+                        "no --x/--y/--metric/--at/--reduce)")
     p.add_argument("--x", default=None, metavar="AXIS", help="study axis on the horizontal axis (required for results)")
     p.add_argument("--y", default=None, metavar="AXIS",
                    help="study axis on the vertical axis (leave out: a line, or a strip for booleans and status, "
@@ -39,6 +40,9 @@ def add_parser(sub):
     p.add_argument("--out", default=None, metavar="FILE",
                    help="output figure: PNG, PDF or SVG by its extension (default: a PNG beside the results, in the "
                         "sweep's heatmaps/ or the frontier's plots/)")
+    from .sampling import add_plot_kind
+
+    add_plot_kind(p)  # --kind scatter|ecdf|hist|sobol|probability: a sampled study's figures
 
 
 def run(args) -> int:
@@ -49,15 +53,19 @@ def run(args) -> int:
     kind, ds, path = load(args.results)
     if kind == "frontier":
         return _frontier(args, ds, path)
-    missing = [flag for flag, key in VIEW_OPTIONS if key in ("x", "metric") and getattr(args, key) is None]
-    if missing:
-        raise UsageError(f"the following arguments are required: {', '.join(missing)}")
     at = {}
     for item in args.at or ():
         if "=" not in item:
             raise UsageError(f"--at takes NAME=VALUE, got {item!r}")
         k, v = item.split("=", 1)
         at[k.strip()] = parse_number(k.strip(), v)
+    if getattr(args, "kind", None):  # a sampled study's figure (cli.sampling)
+        from .sampling import plot_sampled
+
+        return plot_sampled(args, ds, path, at, _write)
+    missing = [flag for flag, key in VIEW_OPTIONS if key in ("x", "metric") and getattr(args, key) is None]
+    if missing:
+        raise UsageError(f"the following arguments are required: {', '.join(missing)}")
     axes = {d: ds[d].values for d in ds["status"].dims}
     try:  # every rule before anything is written
         view = views.check_view(args.metric, args.x, args.y, at, args.reduce, axes, views.dataset_kind(ds))
@@ -83,7 +91,7 @@ def _frontier(args, ds, path) -> int:
     n_axes = len(ds["n_crossings"].dims)
     if not 1 <= n_axes <= 2:
         raise UsageError(f"RESULTS: the frontier {path!r} has {n_axes} axes besides {ds.attrs.get('along')}; "
-                         "plot draws a frontier over one axis (a line) or two (a heatmap)")
+                         "plot draws a frontier over one axis or two (a panel per value of the shorter)")
     out = args.out or os.path.join(os.path.dirname(path), "plots", f"frontier_{ds.attrs['along']}.png")
 
     def draw(out):

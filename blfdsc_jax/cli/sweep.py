@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import os
 import sys
@@ -19,8 +18,10 @@ def add_parser(sub):
     study_args(s, "sweep")
     s.add_argument("--sensitivity", action="append", metavar="NAME",
                    help="also compute d(metric)/d(NAME) of every smooth metric into the dataset as d_<metric>_d_<NAME> "
-                        "(repeatable; replaces the study's sensitivities; one device, README Sensitivities)")
-    s.add_argument("--distributed", action="store_true", help=argparse.SUPPRESS)  # replaced by --cluster: says so
+                        "(repeatable; replaces the study's sensitivities; one device; the docs: Sensitivities)")
+    from .sampling import add_sample_args
+
+    add_sample_args(s)  # --sample, --samples, --sample-method, --seed, --indices
 
 
 def study_args(s, what: str) -> None:
@@ -42,8 +43,7 @@ def study_args(s, what: str) -> None:
                    help="devices to split each chunk over (default auto: every GPU, or one CPU device per core)")
     s.add_argument("--cluster", default=None, metavar="SPEC",
                    help=f"run the chunks as tasks of a Dask cluster: local:N (N worker processes here), tcp://HOST:PORT "
-                        f"or a scheduler file (scheduler.json); this process writes the {what} (README, Devices and "
-                        "scaling out)")
+                        f"or a scheduler file (scheduler.json); this process writes the {what} (the docs: Scale-out)")
     s.add_argument("--force", action="store_true",
                    help=f"replace an output directory holding another {what} (removes only the files the {what} "
                         "recorded in its manifest.json and nobody changed since; a directory holding anything else, "
@@ -79,11 +79,7 @@ def setup_devices(args):
 
 
 def check_cluster_args(args) -> None:
-    """``--cluster``: its spec's form (before anything runs), and no ``--devices`` beside it; the
-    retired ``--distributed`` says what replaced it."""
-    if getattr(args, "distributed", False):
-        raise UsageError("--distributed was replaced by --cluster (local:N, tcp://HOST:PORT or a scheduler file; "
-                         "README, Devices and scaling out)")
+    """``--cluster``: its spec's form (before anything runs), and no ``--devices`` beside it."""
     if args.cluster is None:
         return
     from ..study import cluster as C, spec as S
@@ -98,9 +94,10 @@ def check_cluster_args(args) -> None:
 
 
 @contextlib.contextmanager
-def cluster_session(args):
+def cluster_session(args, dtype: str):
     """The cluster of ``--cluster`` (a :class:`blfdsc_jax.study.cluster.Pool`, None without it),
-    started or joined here and closed at the end; its failures are one line."""
+    started or joined here, its workers asked what they compute ``dtype`` with (they must run this
+    blfdsc), and closed at the end; its failures are one line."""
     from ..study import cluster as C, spec as S
 
     try:
@@ -108,6 +105,8 @@ def cluster_session(args):
     except S.StudyError as e:
         raise UsageError(str(e)) from None
     try:
+        if pool is not None:
+            pool.identity(dtype)
         yield pool
     finally:
         if pool is not None:
@@ -177,25 +176,37 @@ def build_study(args, default_study: str | None = DEFAULT_STUDY):
 def run(args) -> int:
     from ..study import engine as E, spec as S
 
+    from ..study.outdir import CLI
+
     n_devices = setup_devices(args)
     report, out = E.RunReport(), None
     stack = contextlib.ExitStack()  # the cluster, closed when the run ends however it ends
     try:
-        st = build_study(args)
+        from .sampling import apply_sample_args
+
+        # --sample alone is a study of its own, not studies/default.toml's grid with samples
+        st = apply_sample_args(build_study(args, None if args.sample else DEFAULT_STUDY), args)
         plan = E.plan_study(st)  # every check (also: some cell is valid) before anything is printed or written
         out = args.out or os.path.join("out", st.name)
-        pool = stack.enter_context(cluster_session(args))  # started or joined before anything is written
+        pool = stack.enter_context(cluster_session(args, st.dtype))  # joined and asked before anything is written
         make_out_dir(out)  # before anything runs or is printed
+        claimed = E.claim_out_dir(st, out, args.force, CLI)  # so is a directory refused
         if not args.quiet:
-            print(f"sweep {st.name}: {st.n_cells} cells ({' x '.join(f'{a.name}[{len(a.values)}]' for a in st.axes) or 'one cell'}), "
-                  f"{st.horizon:g} s at {st.dt_text}, {st.dtype}, chunks of {min(st.chunk, st.n_cells)} lanes "
+            chunk = min(claimed.chunk, st.n_cells)
+            dims = [f"{a.name}[{len(a.values)}]" for a in st.axes] + ([f"sample[{st.sample.size}]"] if st.sample else [])
+            print(f"sweep {st.name}: {st.n_cells} {'runs' if st.sample else 'cells'} ({' x '.join(dims) or 'one cell'}), "
+                  f"{st.horizon:g} s at {st.dt_text}, {st.dtype}, chunks of {chunk} lanes "
                   f"on {where_text(pool, n_devices)} -> {out}",
                   file=sys.stderr, flush=True)
             for a in st.axes:
                 if a.note:
                     print(f"note: {a.note}", file=sys.stderr)
-        ds = E.run_study(st, out, force=args.force, progress=not args.quiet, devices=None if pool else n_devices,
-                         cluster=pool, plan=plan, report=report)
+            if st.sample is not None:
+                from .sampling import opening
+
+                print(f"sample: {opening(st)}", file=sys.stderr)
+        ds = E.run_study(st, out, progress=not args.quiet, devices=None if pool else n_devices, cluster=pool,
+                         plan=plan, report=report, claimed=claimed, options=CLI)
     except S.StudyError as e:
         raise UsageError(str(e)) from None
     except KeyboardInterrupt:
@@ -221,6 +232,13 @@ def summary(ds, st, out: str, report) -> list[str]:
     results = os.path.join(out, "results.nc")
     lines = [f"wrote {results} and the heatmaps in {os.path.join(out, 'heatmaps')}/" if st.axes else
              f"wrote {results} (one cell and no axes: no heatmaps)"]
+    if st.sample is not None:  # a sampled study: summary.json, its figures, the probabilities
+        from ..study.montecarlo import closing_lines
+
+        maps = len(st.axes) >= 2 or (st.axes and st.heatmaps)  # what study.mc_plots draws into heatmaps/
+        lines[0] = (f"wrote {results}, {os.path.join(out, 'summary.json')} and the figures in "
+                    f"{os.path.join(out, 'plots')}/" + (f" and {os.path.join(out, 'heatmaps')}/" if maps else ""))
+        lines += closing_lines(ds, out)
     status = np.asarray(ds["status"].values)
     lines.append("cells: " + ", ".join(f"{name} {int((status == i).sum())}" for i, name in enumerate(STATUS)
                                        if (status == i).any()))
