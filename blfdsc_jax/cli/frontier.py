@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 import sys
 
 from .common import UsageError, make_out_dir, parse_number
-from .sweep import build_study, device_text, setup_devices, study_args
+from .sweep import build_study, cluster_session, setup_devices, study_args, where_text
 
 
 def add_parser(sub):
@@ -31,6 +32,7 @@ def run(args) -> int:
     from ..study.outdir import CLI
 
     n_devices = setup_devices(args)
+    stack = contextlib.ExitStack()  # the cluster, closed when the run ends however it ends
     try:
         st = build_study(args, default_study=None)
         along = rng = None
@@ -50,6 +52,7 @@ def run(args) -> int:
         if st.name == "cli":
             st.name = f"frontier_{fs.along}"
         out = args.out or os.path.join("out", st.name)
+        pool = stack.enter_context(cluster_session(args, st.dtype))  # joined and asked before anything is written
         make_out_dir(out)  # before anything runs or is printed
         asked = fs.study.chunk
         fs = F.claim_frontier(fs, out, args.force, CLI)  # so is a directory refused
@@ -60,14 +63,17 @@ def run(args) -> int:
         if st.sensitivities:
             say(f"note: the study's sensitivities ({', '.join(st.sensitivities)}) are computed by sweep, not by frontier")
         say(f"frontier of '{fs.outcome}' along {fs.along} in [{fs.lo:g}, {fs.hi:g}] (tol {fs.tol:g}, scan {fs.scan}) "
-            f"over {st.n_cells} cell(s), {st.horizon:g} s at {st.dt_text}, on {device_text(n_devices)} -> {out}")
-        ds = F.run_frontier(fs, out, devices=n_devices, progress=say, claimed=True, options=CLI)
+            f"over {st.n_cells} cell(s), {st.horizon:g} s at {st.dt_text}, on {where_text(pool, n_devices)} -> {out}")
+        ds = F.run_frontier(fs, out, devices=None if pool else n_devices, progress=say, claimed=True, options=CLI,
+                            cluster=pool)
     except S.StudyError as e:
         raise UsageError(str(e)) from None
     except KeyboardInterrupt:
         print("blfdsc: interrupted; the frontier's state is kept (state.npz): run the same command again to resume",
               file=sys.stderr)
         return 130
+    finally:
+        stack.close()
     print("\n".join(summary(ds, out)))
     return 0
 

@@ -10,8 +10,8 @@ that itself (:func:`claim_cores`: one device per core this process may run on, u
 machine by default; where JAX was already running when the package was imported, the first rollout
 warns once (:func:`warn_if_cores_idle`) and says how to get the cores.
 
-Across several hosts, start every process with ``jax.distributed.initialize()``; each process then
-runs its own share of a sweep's chunks on its own local devices (docs/guide/scale-out.md).
+Across several processes or hosts a sweep runs on a Dask cluster (:mod:`blfdsc_jax.study.cluster`):
+each worker splits its chunks over its own local devices, one host device per core it is given.
 """
 
 from __future__ import annotations
