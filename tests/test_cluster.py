@@ -162,6 +162,7 @@ def test_joining_a_cluster_by_scheduler_file_and_by_address(client, in_process, 
         out, err = tmp_path / f"joined{len(name)}", io.StringIO()
         bj.run_study(study(), str(out), heatmaps=False, cluster=spec, stream=err)
         assert f"cluster: dask cluster {name} (2 workers, 1 core each; dashboard http://" in err.getvalue()
+        assert "wait idle" not in err.getvalue()  # 3 chunks for 2 workers
         assert_same_results(out, in_process)
     assert client.status == "running" and len(client.nthreads()) == 2
 
@@ -242,3 +243,13 @@ def test_the_api_checks_its_cluster_argument(tmp_path):
     with pytest.raises(bj.StudyError, match="devices: with a cluster each worker"):
         bj.run_study(study(), str(tmp_path / "o"), cluster="local:1", devices=1, progress=False)
     assert not (tmp_path / "o").exists()
+
+
+def test_a_run_with_fewer_chunks_than_workers_says_how_to_use_them():
+    """A chunk is one task: the default study (64 cells, chunks of 1,024) on local:2 is one task, and
+    one worker would wait idle unseen; the note names the chunk that gives each worker one."""
+    assert C.idle_note(2, 1, 64, 1024) == ("note: 1 chunk of 64 lanes for 2 workers: a chunk is one task, so 1 worker "
+                                           "will wait idle; chunk = 32 (--chunk 32) gives each worker one")
+    assert C.idle_note(8, 3, 2500, 1024).startswith("note: 3 chunks of 1024 lanes for 8 workers: a chunk is one task, "
+                                                    "so 5 workers will wait idle; chunk = 313 ")
+    assert C.idle_note(2, 2, 64, 32) == "" and C.idle_note(2, 5, 9, 2) == ""

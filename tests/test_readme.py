@@ -23,6 +23,8 @@ pymdownx.snippets' ``--8<--`` lines, which are no blocks here), so none runs twi
 * the example study files ``studies/*.toml``: each runs as ``blfdsc sweep FILE --horizon 0.01
   --chunk 8 --out TMP --quiet`` (a sampled study with ``--samples 8``); studies/default.toml is also
   what README's first command runs.
+* ```py blocks: code this machine cannot run (a SLURM cluster): not run, but each says why in its
+  first line, compiles, and every ``bj.NAME(...)`` it calls must exist and take the keywords given.
 
 Other shell lines (pip, pytest, python benchmarks/...) are not checked.
 """
@@ -273,3 +275,31 @@ def test_the_readme_says_trajectories_are_recorded_with_every_step_choice():
     assert "need a fixed dt" not in text
     assert "Trajectories (`record`, `--plot`) work with it as with a fixed step" in text  # choosing-steps.md
     assert "Every scheme and step records" in text  # cli.md
+
+
+UNRUNNABLE = _blocks("py")
+"""```py blocks: code this machine cannot run (a SLURM cluster through dask-jobqueue).  Each says
+why in its first line, compiles, and every ``bj.NAME(...)`` it calls is a function of the package
+taking the keywords it is given, so a renamed function or argument still fails here."""
+
+
+@pytest.mark.parametrize("where,code", UNRUNNABLE, ids=[w for w, _ in UNRUNNABLE])
+def test_unrunnable_snippet_says_why_and_names_real_calls(where, code):
+    import ast
+    import inspect
+
+    import blfdsc_jax as bj
+
+    first = code.lstrip().splitlines()[0]
+    assert first.startswith("# not run by the documentation tests: "), f"{where}: the first line must say why"
+    calls = [node for node in ast.walk(ast.parse(code, where)) if isinstance(node, ast.Call)
+             and isinstance(node.func, ast.Attribute) and isinstance(node.func.value, ast.Name)
+             and node.func.value.id == "bj"]
+    assert calls, f"{where}: calls nothing of blfdsc_jax"
+    for call in calls:
+        fn = getattr(bj, call.func.attr, None)
+        assert callable(fn), f"{where}: bj.{call.func.attr} is no function of blfdsc_jax"
+        params = inspect.signature(fn).parameters
+        takes_any = any(p.kind is p.VAR_KEYWORD for p in params.values())
+        bad = [k.arg for k in call.keywords if k.arg is not None and k.arg not in params and not takes_any]
+        assert bad == [], f"{where}: bj.{call.func.attr} takes no keyword {bad}"

@@ -322,6 +322,18 @@ class Pool:
 
 
 
+def idle_note(workers: int, chunks: int, lanes: int, chunk: int) -> str:
+    """The note that a cluster of ``workers`` has more of them than the run has ``chunks`` ('' when
+    it has not): a chunk is one task, so the rest would wait idle; it names the ``--chunk`` that
+    gives each worker one (``lanes`` in all, ``chunk`` per chunk now)."""
+    if chunks >= workers:
+        return ""
+    idle, each = workers - chunks, -(-lanes // workers)
+    return (f"note: {chunks} chunk{'s' if chunks > 1 else ''} of {min(chunk, lanes)} lanes for {workers} workers: "
+            f"a chunk is one task, so {idle} worker{'s' if idle > 1 else ''} will wait idle; chunk = {each} "
+            f"(--chunk {each}) gives each worker one")
+
+
 def open_pool(cluster) -> Pool | None:
     """The :class:`Pool` of ``cluster``: None for None, a spec text started or joined (close it),
     a ``distributed.Client`` or a :class:`Pool` used as it is."""

@@ -215,6 +215,10 @@ def run_study(st: Study, out_dir: str, *, force: bool = False, progress: bool = 
         store = ChunkStore(os.path.join(out_dir, "chunks"), ident, claimed.fingerprint, manifest)
         os.makedirs(store.dir, exist_ok=True)
         runner = _Chunks(st, plan, store, order, devs, progress, stream, report, pool)
+        if progress and pool is not None and not claimed.resumed:
+            idle = C.idle_note(len(pool.workers()), runner.n, st.n_cells, st.chunk)
+            if idle:
+                print(idle, file=stream or sys.stderr, flush=True)
         t = _lap(report, "plan", t)
         parts = runner.run(list(range(runner.n)), announce=True)
         t = _lap(report, "chunks", t)
