@@ -362,3 +362,20 @@ def test_a_one_chunk_sweep_s_progress_ends_in_its_true_final_state(tmp_path, cap
     bar = Progress(4, cells_speed(2.0), stream=stream)
     bar.update(4, note="chunk 1/1")  # done at its first report: no steady speed, the average instead
     assert stream.getvalue().strip().splitlines()[-1].endswith("cells/s on average  done"), stream.getvalue()
+
+
+def test_a_cluster_bar_gives_the_average_speed_not_two_parallel_chunks_a_moment_apart(monkeypatch):
+    """A cluster's chunks run in parallel: two finishing 0.01 s apart after 10 s said 400 cells/s
+    (2 chunks of 2 cells / 0.01 s); the cluster's bar (average=True) says the run's 0.4."""
+    import io
+
+    from blfdsc_jax.study import progress as PR
+
+    clock = iter([0.0, 10.0, 10.01])
+    monkeypatch.setattr(PR.time, "perf_counter", lambda: next(clock))
+    stream = io.StringIO()
+    bar = PR.Progress(2, PR.cells_speed(2.0), stream=stream, average=True)
+    bar.update(1, note="chunk 2/2")
+    bar.update(2, note="chunk 1/2")
+    assert "0.4 cells/s on average  done" in stream.getvalue(), stream.getvalue()
+    assert "warming up" not in stream.getvalue() and "400" not in stream.getvalue()

@@ -317,7 +317,7 @@ class _Chunks:
     def _on_cluster(self, todo, out: dict, speed) -> None:
         """Compute the chunks ``todo`` as the cluster's tasks, saving each here as it arrives; the
         bar advances a chunk at a time, in the order they complete."""
-        bar = Progress(len(todo), speed, enabled=self.progress and bool(todo), stream=self.stream)
+        bar = Progress(len(todo), speed, enabled=self.progress and bool(todo), stream=self.stream, average=True)
 
         def on_result(c, arrays, meta):
             cells = self.cells(c)

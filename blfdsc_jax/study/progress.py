@@ -68,17 +68,20 @@ class Progress:
 
     ``speed(units_per_s) -> text`` says what a unit is worth (:func:`lane_steps_speed`,
     :func:`cells_speed`, :func:`sim_time_speed`).  ``delay``: show nothing for runs shorter than
-    that many seconds.
+    that many seconds.  ``average``: the speed is the whole run's average from the start (work
+    done in parallel, a Dask cluster's chunks: two finishing a moment apart say nothing of the
+    rate), not the rate after the first report.
     """
 
     def __init__(self, total_work: int, speed=None, enabled: bool = True, stream=None, desc: str = "",
-                 delay: float = 0.0):
+                 delay: float = 0.0, average: bool = False):
         self.total, self.speed = int(total_work), speed
         self.enabled = enabled
         stream = stream or sys.stderr
         tty = hasattr(stream, "isatty") and stream.isatty()
         self.stream, self.t_start = stream, time.perf_counter()
-        self.rate_t0, self.rate_w0 = None, 0
+        self.rate_t0, self.rate_w0 = (self.t_start, 0) if average else (None, 0)
+        self.average = average
         self.done = 0
         self.bar = None
         if enabled:
@@ -101,7 +104,7 @@ class Progress:
             return
         final = done_work >= self.total
         if math.isfinite(rate):
-            speed = self.speed(rate) if self.speed else ""
+            speed = (self.speed(rate) + (" on average" if self.average else "")) if self.speed else ""
         elif final:  # all done at the first report: no steady rate, the whole run's average instead
             elapsed = now - self.t_start
             speed = f"{self.speed(self.total / elapsed)} on average" if self.speed and elapsed > 0 else ""
