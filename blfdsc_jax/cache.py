@@ -92,11 +92,23 @@ _COMPILE_EVENT = "/jax/core/compile/backend_compile_duration"  # jax._src.dispat
 _MISS = "PERSISTENT COMPILATION CACHE MISS"  # jax._src.compiler.log_persistent_cache_miss
 
 
+_WAIT_LISTENERS: list = []
+"""Called (no arguments) when this process starts waiting for another compiling the same program."""
+
+
+def waiting() -> None:
+    """This process waits for another one compiling the program it needs
+    (:mod:`blfdsc_jax.sim.store`'s compile lock): told to every :func:`compile_notice` running."""
+    for listener in list(_WAIT_LISTENERS):
+        listener()
+
+
 @contextlib.contextmanager
 def compile_notice(say: Callable[[], None], after_s: float = COMPILE_NOTICE_S):
     """While the block runs, call ``say()`` (once, from a timer thread) when XLA has been compiling
     one program for ``after_s`` seconds: a program the persistent cache did not hold, or any program
-    with the cache off.  Loading a program from the cache never calls it.
+    with the cache off; or when it has waited that long for another process compiling the program
+    it needs (:func:`waiting`).  Loading a program from the cache never calls it.
 
     JAX tells when a compile ends (its duration event) and when it starts (a scalar event, for
     loads from the cache too); which of them compile is in its compiler's log record of a cache
@@ -160,9 +172,11 @@ def compile_notice(say: Callable[[], None], after_s: float = COMPILE_NOTICE_S):
     logger.setLevel(min(level, logging.DEBUG))
     monitoring.register_scalar_listener(on_scalar)
     monitoring.register_event_duration_secs_listener(on_duration)
+    _WAIT_LISTENERS.append(start)  # the wait ends with the load from the cache: its duration stops it
     try:
         yield
     finally:
+        _WAIT_LISTENERS.remove(start)
         monitoring.unregister_scalar_listener(on_scalar)
         monitoring.unregister_event_duration_listener(on_duration)
         logger.removeFilter(misses)

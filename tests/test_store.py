@@ -145,3 +145,89 @@ def test_a_sharded_program_is_stored_and_loaded_per_mesh(folder):
     assert len(os.listdir(folder)) == 3
     for x, y in zip(jax.tree_util.tree_leaves(res), jax.tree_util.tree_leaves(want)):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+
+
+HOLD = """
+import sys, time, filelock
+lock = filelock.FileLock(sys.argv[1])
+lock.acquire()
+print("held", flush=True)
+time.sleep(float(sys.argv[2]))
+"""
+
+
+def _holder(lock_path, seconds):
+    """Another process holding the compile lock ``lock_path`` for ``seconds`` (released at its exit)."""
+    proc = subprocess.Popen([sys.executable, "-c", HOLD, str(lock_path), str(seconds)], stdout=subprocess.PIPE, text=True)
+    assert proc.stdout.readline().strip() == "held"
+    return proc
+
+
+def _compiles(fn):
+    """XLA compiles (or cache loads) that ``fn()`` causes, counted by JAX's duration event."""
+    events = []
+
+    def on(event, duration, **_):
+        if event == "/jax/core/compile/backend_compile_duration":
+            events.append(duration)
+
+    jax.monitoring.register_event_duration_secs_listener(on)
+    try:
+        fn()
+    finally:
+        jax.monitoring.unregister_event_duration_listener(on)
+    return len(events)
+
+
+def test_a_program_is_compiled_holding_its_lock_and_the_call_compiles_nothing_more(folder):
+    """The first call compiles under the entry's lock (free again afterwards), and the call that
+    follows runs that executable: one compile in all, as a plain jit's first call."""
+    import filelock
+
+    f = store.StoredFunction(lambda: toy, "toy", "v=lock")
+    c, k = Pair(jnp.linspace(0.0, 1.0, 5), jnp.ones(5)), jnp.asarray(0.7)
+    assert _compiles(lambda: f(c, k)) == 1
+    (entry,) = folder.iterdir()
+    lock = store._lock_path(str(entry))
+    assert os.path.exists(lock) and os.path.dirname(lock) == str(folder.parent / "program-locks")
+    filelock.FileLock(lock).acquire(timeout=0)  # released by the compile
+    assert _compiles(lambda: f(c, k)) == 0
+
+
+def test_a_process_waits_for_another_compiling_the_same_program(folder, monkeypatch):
+    """Another process holds the program's compile lock: this one says it waits (cache.waiting,
+    which the CLI's compile notice listens to) and compiles only once the lock is released; a
+    holder that never lets go is waited for COMPILE_WAIT_S at most, then the call compiles anyway."""
+    import time
+
+    from blfdsc_jax import cache
+
+    told = []
+    monkeypatch.setattr(cache, "_WAIT_LISTENERS", [lambda: told.append(time.perf_counter())])
+    c, k = Pair(jnp.linspace(0.0, 1.0, 6), jnp.ones(6)), jnp.asarray(0.2)
+    f = store.StoredFunction(lambda: toy, "toy", "v=wait")
+    path = os.path.join(str(folder), f"toy-{f._key(*_tree_avals((c, k)))}.jaxprog")
+    holder = _holder(store._lock_path(path), 1.5)
+    t0 = time.perf_counter()
+    got = f(c, k)
+    waited = time.perf_counter() - t0
+    holder.wait(timeout=30)
+    assert len(told) == 1 and waited >= 1.0, waited  # the holder slept 1.5 s after saying "held"
+    np.testing.assert_array_equal(np.asarray(got["norm"]), np.asarray(jax.jit(toy)(c, k)["norm"]))
+
+    monkeypatch.setattr(store, "COMPILE_WAIT_S", 0.3)
+    g = store.StoredFunction(lambda: toy, "toy", "v=stuck")
+    path = os.path.join(str(folder), f"toy-{g._key(*_tree_avals((c, k)))}.jaxprog")
+    holder = _holder(store._lock_path(path), 60)
+    try:
+        t0 = time.perf_counter()
+        assert g(c, k)["norm"].shape == (6,)  # compiled without the lock after 0.3 s
+        assert time.perf_counter() - t0 < 30 and len(told) == 2
+    finally:
+        holder.kill()
+        holder.wait()
+
+
+def _tree_avals(args):
+    leaves, tree = jax.tree_util.tree_flatten(args)
+    return tree, tuple(store._aval(x) for x in leaves)

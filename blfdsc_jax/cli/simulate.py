@@ -121,8 +121,8 @@ def run(args) -> int:
     return 0
 
 
-COMPILE_NOTICE = ("compiling the run's program, the first time on this machine (~10-40 s); later runs load it "
-                  "from the compilation cache")
+COMPILE_NOTICE = ("compiling the run's program, the first time on this machine (~10-40 s, or waiting for another "
+                  "process compiling it); later runs load it from the compilation cache")
 """Said when a compile is actually running (:func:`blfdsc_jax.cache.compile_notice`), not on every run."""
 
 

@@ -24,12 +24,21 @@ unreadable entry is replaced; at most :data:`MAX_ENTRIES` are kept (the least re
 Entries are pickles: the directory is trusted as the compilation cache's is (it holds executable
 code either way).  A program ``jax.export`` refuses runs as a plain ``jax.jit``, unstored.
 
+**Compiled once across processes.**  The first call of a stored program compiles it (XLA; or loads
+it from the compilation cache) holding a file lock of its own (``NAME-KEY.jaxprog.lock``), so
+processes that share the directory and need the same program at the same moment (two sweeps
+started together, a Dask cluster's workers on a cold cache, the test suite's two workers) compile
+it once: the others wait and load it from the compilation cache.  A process that dies holding the
+lock releases it (an ``flock``), and a wait longer than :data:`COMPILE_WAIT_S` compiles without it;
+while one waits, :func:`blfdsc_jax.cache.compile_notice` says so as it says a compile.
+
 Calling a stored program runs the same StableHLO that ``jax.jit`` would compile for the function
 (``tests/test_store.py`` checks bit-identical results), wrapped in a ``jax.jit`` of its own.
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import functools
 import hashlib
@@ -43,6 +52,8 @@ MAX_ENTRIES = 64
 """Most programs kept in the store; beyond it the least recently used files are deleted."""
 FORMAT = 1
 """Version of an entry's layout (part of the key)."""
+COMPILE_WAIT_S = 900.0
+"""Longest wait for another process compiling the same program; beyond it this one compiles too."""
 
 
 @functools.lru_cache(maxsize=1)
@@ -165,7 +176,15 @@ class StoredFunction:
             # (NumPy values, uncommitted arrays) are placed there, as jax.jit of the program does
             call = jax.jit(exp.call, donate_argnums=donate) if shardings is None else \
                 jax.jit(exp.call, in_shardings=shardings, donate_argnums=donate)
-            return lambda *xs: jax.tree_util.tree_unflatten(out_tree, call(*xs))
+            compiled = []
+
+            def run(*xs):
+                if not compiled:  # compiled (or loaded) once across processes, then jit's own cache
+                    _compile_once(call, xs, path)
+                    compiled.append(True)
+                return jax.tree_util.tree_unflatten(out_tree, call(*xs))
+
+            return run
 
         if os.path.exists(path):
             try:
@@ -203,6 +222,40 @@ class StoredFunction:
         return calling(exp, out["tree"])
 
 
+def _lock_path(path: str) -> str:
+    """The compile lock of the entry ``path`` (in ``program-locks/``, so ``programs/`` holds only
+    entries); its folder is made here."""
+    folder = os.path.join(os.path.dirname(os.path.dirname(path)), "program-locks")
+    os.makedirs(folder, exist_ok=True)
+    return os.path.join(folder, os.path.basename(path).replace(".jaxprog", ".lock"))
+
+
+def _compile_once(call, xs, path: str) -> None:
+    """Compile ``call`` for the arguments ``xs`` holding ``path``'s compile lock: a process that
+    finds it held waits (saying so through :func:`blfdsc_jax.cache.waiting`), then loads the
+    executable the holder put in the compilation cache.  ``call(*xs)`` then runs that executable
+    (``lower().compile()`` fills the same cache as a call; nothing is compiled twice in a process).
+    Without a usable lock (a read-only directory, a wait over :data:`COMPILE_WAIT_S`) it compiles
+    at the call, as before."""
+    import filelock
+
+    from .. import cache
+
+    try:
+        lock = filelock.FileLock(_lock_path(path))
+        try:
+            lock.acquire(timeout=0)
+        except filelock.Timeout:
+            cache.waiting()
+            lock.acquire(timeout=COMPILE_WAIT_S)
+    except (filelock.Timeout, OSError):
+        return
+    try:
+        call.lower(*xs).compile()
+    finally:
+        lock.release()
+
+
 def _spec(x):
     """The PartitionSpec of an argument of a multi-device program: its own when it is laid out over
     a mesh, replicated otherwise (a NumPy value, or a JAX array not yet placed)."""
@@ -225,6 +278,8 @@ def _write(folder: str, path: str, data: bytes) -> None:
                          key=lambda e: e.stat().st_mtime)
         for e in entries[:-MAX_ENTRIES]:
             os.unlink(e.path)
+            with contextlib.suppress(OSError):  # its compile lock, if it was ever compiled here
+                os.unlink(_lock_path(e.path))
     except OSError:  # a read-only or full disk: run without storing
         if tmp is not None:
             try:
