@@ -272,7 +272,7 @@ def test_the_readme_says_trajectories_are_recorded_with_every_step_choice():
     record too (tests/test_auto_dt.py and tests/test_stiff.py record with them); the README's own
     `blfdsc simulate --preset paper --plot out/` runs the stiff scheme's adaptive steps."""
     text = " ".join(" ".join(open(p, encoding="utf-8").read() for p in READMES).split())
-    assert "need a fixed dt" not in text
+    assert "need a fixed dt" not in text.replace("`", "")  # docs/guide/python-api.md still said it, in code style
     assert "Trajectories (`record`, `--plot`) work with it as with a fixed step" in text  # choosing-steps.md
     assert "Every scheme and step records" in text  # cli.md
 

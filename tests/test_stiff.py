@@ -168,11 +168,24 @@ def test_stiff_config_is_checked():
         bj.rollout({}, horizon=0.1, scheme="euler")
 
 
+def _one_lane_each(kz, **kw):
+    """``bj.rollout`` of every k_ζ of ``kz`` as its own one-lane run, stacked: the recording stiff
+    program of one lane is the one `blfdsc simulate --plot` compiles (the README's first command),
+    so the record tests share it instead of compiling an 8-lane one of their own (~35 s)."""
+    runs = [bj.rollout({"k_zeta": np.array([k])}, **kw) for k in kz]
+    out = {key: np.concatenate([np.asarray(r[key]) for r in runs]) for key in runs[0].keys()}
+    out["t"] = np.concatenate([np.asarray(r.t) for r in runs])
+    out["eta"] = np.concatenate([np.asarray(r.trajectory.eta) for r in runs])
+    out["zeta"] = np.concatenate([np.asarray(r.trajectory.zeta) for r in runs])
+    return out
+
+
 def test_stiff_records_its_dense_output():
-    r = bj.rollout({"k_zeta": KZ}, horizon=0.1, scheme="stiff", record=True, record_every=0.01)
-    np.testing.assert_allclose(r.t[0], np.arange(11) * 0.01, atol=1e-12)  # exact grid times (dense output)
-    np.testing.assert_allclose(r.trajectory.zeta[:, -1], r["final_zeta"], atol=0)
-    jax.block_until_ready(jnp.asarray(r.trajectory.eta))
+    r = _one_lane_each(KZ[::3], horizon=0.1, scheme="stiff", record=True, record_every=0.01)
+    for t in r["t"]:
+        np.testing.assert_allclose(t, np.arange(11) * 0.01, atol=1e-12)  # exact grid times (dense output)
+    np.testing.assert_allclose(r["zeta"][:, -1], r["final_zeta"], atol=0)
+    assert np.isfinite(r["eta"]).all()
 
 
 def test_steps_covering_many_samples_fold_them_all():
@@ -183,13 +196,13 @@ def test_steps_covering_many_samples_fold_them_all():
     1-ms samples agree with those from the 50-ms ones (refined on the same dense output), and are
     never below the 50-ms ones' samples: no pass skips or repeats a grid point."""
     kw = dict(horizon=1.0, scheme="stiff", rtol=1e-2, atol=1e-2, record=True, record_every=0.1)  # the program above
-    fine = bj.rollout({"k_zeta": KZ}, sample_dt=1e-3, **kw)
-    coarse = bj.rollout({"k_zeta": KZ}, sample_dt=0.05, **kw)
+    fine = _one_lane_each(KZ, sample_dt=1e-3, **kw)
+    coarse = _one_lane_each(KZ, sample_dt=0.05, **kw)
     assert (fine["n_steps"] < 1.0 / (2 * stiff.SAMPLE_SLOTS * 1e-3)).all()  # steps average > 2 passes
     np.testing.assert_array_equal(fine["n_steps"], coarse["n_steps"])
     np.testing.assert_array_equal(fine["final_zeta"], coarse["final_zeta"])
-    np.testing.assert_allclose(fine.t, coarse.t, atol=1e-15)
-    np.testing.assert_allclose(fine.trajectory.eta, coarse.trajectory.eta, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(fine["t"], coarse["t"], atol=1e-15)
+    np.testing.assert_allclose(fine["eta"], coarse["eta"], rtol=0, atol=1e-12)
     assert (fine["locate_gap"] <= extrema.LOCATE_TOL).all()  # 1-ms samples: every constant located
     # 50-ms samples: where a constant could not be located the run says so (gap > tol, the cells are
     # not converged); where it could, it agrees with the 1-ms one to twice the tolerance
