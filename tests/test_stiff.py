@@ -146,9 +146,11 @@ def test_fixed_step_certificate():
     coarse = bj.rollout({"k_zeta": KZ}, horizon=0.5, scheme="stiff", dt=2e-3)
     assert (coarse["err_max"] > 1).all() and not coarse["numerically_resolved"].any()
     assert (coarse["status"] == STATUS.index("numerically_unresolved")).all()
-    loose = bj.rollout({"k_zeta": KZ}, horizon=0.5, scheme="stiff", dt=2e-5, rtol=1e-3, atol=1e-3)
+    # 20 us steps through the same transient at t = 0, over its first 50 ms: 2,500 steps (25,000
+    # over 0.5 s cost the suite ~18 s and certified nothing more: the rest of the run is calm)
+    loose = bj.rollout({"k_zeta": KZ}, horizon=0.05, scheme="stiff", dt=2e-5, rtol=1e-3, atol=1e-3)
     assert (loose["err_max"] <= 1).all() and loose["numerically_resolved"].all()
-    assert (loose["n_steps"] == 25_000).all() and (loose["n_rejected"] == 0).all()
+    assert (loose["n_steps"] == 2_500).all() and (loose["n_rejected"] == 0).all()
 
 
 def test_stiff_scheme_resolves_what_rk4_auto_cannot():
