@@ -10,7 +10,8 @@ pymdownx.snippets' ``--8<--`` lines, which are no blocks here), so none runs twi
   ``print(...)`` line with a comment says what it prints: ``print(x.shape)  # (2, 3)``, or
   ``# (2, 3): why`` (the output, then ``: `` and words); the output must be exactly that.
 * ```toml blocks: each is written to a file and run as
-  ``blfdsc sweep FILE --horizon 0.05 --chunk 8 --out TMP --quiet`` (the CLI's ``main``); must exit 0.
+  ``blfdsc sweep FILE --horizon 0.05 --chunk 8 --out TMP --quiet`` (the CLI's ``main``; a sampled
+  study with ``--samples 8``); must exit 0.
 * ``blfdsc ...`` command lines, in ```bash blocks and in inline code spans (e.g. `srun ... blfdsc
   sweep ...`): every one is parsed by the CLI's own parser (``cli.build_parser``), so its command
   and options exist.  A usage synopsis (a line with ``[optional]`` parts) is not parsed whole:
@@ -203,8 +204,8 @@ def test_python_snippet_runs(where, code, tmp_path):
     assert proc.returncode == 0, f"{where}:\n{proc.stderr[-3000:]}"
 
 
-def _sweep(study, horizon, out, capsys):
-    code = main(["sweep", study, "--horizon", horizon, "--chunk", "8", "--out", out, "--quiet"])  # the shared 8-lane program
+def _sweep(study, horizon, out, capsys, extra=()):
+    code = main(["sweep", study, "--horizon", horizon, "--chunk", "8", "--out", out, "--quiet", *extra])  # the shared 8-lane program
     return code, capsys.readouterr().err
 
 
@@ -212,7 +213,8 @@ def _sweep(study, horizon, out, capsys):
 def test_toml_study_snippet_runs(where, text, tmp_path, capsys):
     study = tmp_path / "snippet.toml"
     study.write_text(text)
-    code, err = _sweep(str(study), "0.05", str(tmp_path / "out"), capsys)
+    sampled = ["--samples", "8"] if "[sample]" in text else []  # one chunk of the design's points, as for the files
+    code, err = _sweep(str(study), "0.05", str(tmp_path / "out"), capsys, sampled)
     assert code == 0, f"{where}: {err}"
 
 

@@ -77,7 +77,7 @@ def test_delta_hat_never_exceeds_delta_bar(rng):
     n = 16
     vals = {"k_zeta": rng.uniform(1, 12, n), "alpha_zeta": rng.uniform(0.2, 3, n), "gamma_zeta": rng.uniform(0.2, 3, n),
             "theta0": rng.uniform(-1.2, 1.2, n), "x0": rng.normal(size=n), "y0": rng.normal(size=n)}
-    r = bj.rollout(vals, preset="level", **SHORT)
+    r = bj.rollout(vals, preset="level", devices=1, **SHORT)  # test_batched_equals_single_lane's 16-lane program
     ok = np.isfinite(r["delta_hat"])
     assert ok.sum() >= n // 2
     # the analytic bound holds at every state, so the measured sup cannot exceed it (round-off 1e-12)
