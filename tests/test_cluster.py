@@ -191,7 +191,7 @@ def _free_port():
         return s.getsockname()[1]
 
 
-def _bad_specs(tmp_path):
+def _bad_specs(tmp_path, silent_port):
     garbage, nameless = tmp_path / "garbage.json", tmp_path / "nameless.json"
     garbage.write_text("{not json")
     nameless.write_text(json.dumps({"type": "Scheduler"}))
@@ -209,7 +209,11 @@ def _bad_specs(tmp_path):
         (["--cluster", str(garbage)], "is not a dask scheduler file (JSON with the scheduler's address)"),
         (["--cluster", str(nameless)], "is not a dask scheduler file"),
         (["--cluster", "local:1", "--devices", "1"], "--devices applies to a run in this process; with --cluster"),
-        (["--cluster", f"tcp://127.0.0.1:{_free_port()}"], "cluster: no dask scheduler answered at tcp://127.0.0.1:"),
+        (["--cluster", str(tmp_path)], f"got {str(tmp_path)!r} (a directory, not a scheduler file)"),
+        # nothing listens: refused at once, not after Dask's connect timeout
+        (["--cluster", f"tcp://127.0.0.1:{_free_port()}"], "cluster: no dask scheduler listens at tcp://127.0.0.1:"),
+        # something listens but never answers as a scheduler: Dask's connect timeout (1 s here)
+        (["--cluster", f"tcp://127.0.0.1:{silent_port}"], "cluster: no dask scheduler answered at tcp://127.0.0.1:"),
     ]
 
 
@@ -218,8 +222,11 @@ def test_bad_cluster_specs_one_line_exit_2_nothing_written(command, tmp_path, ca
     import dask
 
     extra = ["--along", "theta0=0:1"] if command == "frontier" else AXES
-    with dask.config.set({"distributed.comm.timeouts.connect": "1s"}):  # the unanswered address
-        for argv, msg in _bad_specs(tmp_path):
+    silent = socket.socket()
+    silent.bind(("127.0.0.1", 0))
+    silent.listen(8)  # connections complete in the backlog; nothing ever reads or answers them
+    with silent, dask.config.set({"distributed.comm.timeouts.connect": "1s"}):  # the unanswered address
+        for argv, msg in _bad_specs(tmp_path, silent.getsockname()[1]):
             out = tmp_path / "o"
             code = main([command, *extra, *argv, "--horizon", "0.02", "--quiet", "--out", str(out)])
             err = capsys.readouterr().err.strip().splitlines()
@@ -253,3 +260,26 @@ def test_a_run_with_fewer_chunks_than_workers_says_how_to_use_them():
     assert C.idle_note(8, 3, 2500, 1024).startswith("note: 3 chunks of 1024 lanes for 8 workers: a chunk is one task, "
                                                     "so 5 workers will wait idle; chunk = 313 ")
     assert C.idle_note(2, 2, 64, 32) == "" and C.idle_note(2, 5, 9, 2) == ""
+
+
+def test_local_workers_ignore_ctrl_c_and_one_worker_is_described_as_one():
+    """Ctrl-C in a terminal reaches the whole process group: a local:N worker ignores it (the
+    client cancels and closes the cluster) instead of dying with a KeyboardInterrupt traceback
+    under the client's one-line message; a worker restarted by its nanny too (the preload)."""
+    import signal
+
+    pool = C.open_pool("local:1")
+    try:
+        def disposition():
+            import signal as sg
+
+            return sg.getsignal(sg.SIGINT) == sg.SIG_IGN
+
+        assert list(pool.client.run(disposition).values()) == [True]
+        cores = next(iter(pool.workers().values()))
+        assert pool.describe().startswith(f"dask cluster local:1 (1 worker, {cores} core{'s' if cores > 1 else ''}; ")
+        pool.client.restart()  # the nanny starts a new worker process: the preload runs there too
+        assert list(pool.client.run(disposition).values()) == [True]
+    finally:
+        pool.close()
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # the client's own is left alone

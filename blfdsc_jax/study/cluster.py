@@ -124,6 +124,8 @@ def parse_spec(text) -> Spec:
             raise StudyError(f"cluster: a scheduler address is tcp://HOST:PORT (or tls://) with a port from 1 to 65535, "
                              f"got {t!r}")
         return Spec("address", t, t)
+    if os.path.isdir(t):
+        raise StudyError(f"{RULE}, got {t!r} (a directory, not a scheduler file)")
     if not os.path.isfile(t):
         raise StudyError(f"{RULE}, got {t!r} (no such file)")
     try:
@@ -136,6 +138,50 @@ def parse_spec(text) -> Spec:
     if not isinstance(address, str) or "://" not in address:
         raise StudyError(f"cluster: {t!r} is not a dask scheduler file (JSON with the scheduler's \"address\")")
     return Spec("address", address, t)
+
+
+def _refused_at_once(address: str) -> None:
+    """:class:`StudyError` when nothing listens at ``address`` (tcp:// or tls://): the connection is
+    refused at once, so the run need not wait Dask's connect timeout (30 s) to say so.  A host that
+    does not answer, or one still starting, is left to Dask's retries."""
+    import socket
+
+    host, _, port = address.split("://", 1)[1].rpartition(":")
+    try:
+        socket.create_connection((host.strip("[]"), int(port)), timeout=5).close()
+    except ConnectionRefusedError:
+        raise StudyError(f"cluster: no dask scheduler listens at {address} (connection refused)") from None
+    except (OSError, ValueError):  # no answer, an unknown host: Dask's own attempt says what it finds
+        pass
+
+
+def _answers_within(address: str, timeout) -> None:
+    """:class:`StudyError` unless a Dask endpoint completes its handshake at ``address`` within
+    ``timeout`` (``distributed.comm.timeouts.connect``): a port that accepts connections but never
+    answers as a scheduler (another service, a stale forward) left ``distributed.Client`` waiting
+    for ever (seen here: no timeout covered it).  Skipped where an event loop already runs in this
+    thread (a notebook): Dask's own client then decides."""
+    import asyncio
+
+    import dask.utils
+    from distributed.comm import connect
+
+    seconds = dask.utils.parse_timedelta(timeout, "s")
+
+    async def probe():
+        comm = await asyncio.wait_for(connect(address, timeout=seconds), seconds + 1)
+        await comm.close()
+
+    try:
+        asyncio.get_running_loop()
+        return
+    except RuntimeError:
+        pass
+    try:
+        asyncio.run(probe())
+    except (OSError, asyncio.TimeoutError, TimeoutError) as e:
+        raise StudyError(f"cluster: no dask scheduler answered at {address} within {timeout} "
+                         f"({type(e).__name__}; distributed.comm.timeouts.connect)") from None
 
 
 def _distributed():
@@ -171,7 +217,8 @@ class Pool:
                 lc = distributed.LocalCluster(n_workers=spec.value,
                                               threads_per_worker=max(1, cpu_cores() // spec.value), processes=True,
                                               host="127.0.0.1", dashboard_address="127.0.0.1:0",
-                                              silence_logs=logging.ERROR)  # a lost worker is said by Pool.run
+                                              silence_logs=logging.ERROR,  # a lost worker is said by Pool.run
+                                              preload=["blfdsc_jax.study.worker_preload"])  # Ctrl-C: no tracebacks
             except RuntimeError as e:  # "Nanny failed to start": most often a script without the main guard
                 raise StudyError(f"cluster: {spec.text} could not start its worker processes ({e}); a script "
                                  "that starts one needs the if __name__ == \"__main__\": guard (they are spawned "
@@ -182,6 +229,8 @@ class Pool:
                 lc.close()
                 raise
         timeout = dask.config.get("distributed.comm.timeouts.connect")
+        _refused_at_once(spec.value)
+        _answers_within(spec.value, timeout)
         try:
             client = distributed.Client(spec.value, timeout=timeout)
         except (OSError, TimeoutError) as e:
@@ -223,7 +272,7 @@ class Pool:
         """``dask cluster local:2 (2 workers, 1 core each; dashboard http://...)``."""
         workers = self.workers()
         cores, n = sorted(set(workers.values())), len(workers)
-        each = (f", {cores[0]} core{'s' if cores[0] > 1 else ''} each" if len(cores) == 1 else
+        each = (f", {cores[0]} core{'s' if cores[0] > 1 else ''}{' each' if n > 1 else ''}" if len(cores) == 1 else
                 f", {'-'.join(str(c) for c in (cores[0], cores[-1]))} cores each" if cores else "")
         link = self.dashboard
         return (f"dask cluster {self.text} ({n} worker{'s' if n != 1 else ''}{each}"

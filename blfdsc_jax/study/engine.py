@@ -325,7 +325,9 @@ class _Chunks:
             self.store.save(c, cells, out[c])
             self.report.computed += 1
             self.report.tasks.append({"chunk": c, **{k: v for k, v in meta.items() if k != "identity"}})
-            bar.update(len(self.report.tasks), note=f"chunk {c + 1}/{self.n} from {meta['worker']}")
+            # in the order they complete: "chunk 1/4" at 100 % read as one of four done
+            bar.update(len(self.report.tasks), note=f"{len(self.report.tasks)}/{len(todo)} chunks done, chunk "
+                                                    f"{c + 1} from {meta['worker']}")
 
         say = (lambda msg: print(msg, file=self.stream or sys.stderr, flush=True)) if self.progress else None
         try:
