@@ -265,6 +265,7 @@ def test_bisection_takes_the_first_change_and_reports_none():
             R._bisect_boundary(lambda x: True, **bad)
 
 
+@pytest.mark.slow  # ~10 s; the reference's bisection serves only the slow frontier-vs-reference test
 def test_reference_boundary_on_a_force_frontier():
     """Real rollouts: a constant side force escapes the filter (11) in the transient above ~3.9 N
     (hover, 1 s).  The bracket is within tol and re-running its ends reproduces both outcomes."""
