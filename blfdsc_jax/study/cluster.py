@@ -140,32 +140,35 @@ def parse_spec(text) -> Spec:
     return Spec("address", address, t)
 
 
-def _refused_at_once(address: str) -> None:
-    """:class:`StudyError` when nothing listens at ``address`` (tcp:// or tls://): the connection is
-    refused at once, so the run need not wait Dask's connect timeout (30 s) to say so.  A host that
-    does not answer, or one still starting, is left to Dask's retries."""
+def _no_answer(address: str, timeout, e: BaseException) -> StudyError:
+    """The one line for a scheduler that did not answer within ``timeout``."""
+    return StudyError(f"cluster: no dask scheduler answered at {address} within {timeout} "
+                      f"({type(e).__name__}; distributed.comm.timeouts.connect)")
+
+
+def _check_scheduler(address: str, timeout) -> None:
+    """:class:`StudyError` unless a Dask scheduler answers at ``address`` (tcp:// or tls://) within
+    ``timeout`` (``distributed.comm.timeouts.connect``), before ``distributed.Client`` is made:
+
+    * nothing listens (the connection is refused at once): said at once, not after Dask's retries
+      for the whole timeout (30 s); a host that does not answer, or an unknown one, goes on;
+    * a port that accepts connections but never completes Dask's handshake (another service, a
+      stale forward) left ``distributed.Client`` waiting for ever (no timeout covered it): the
+      handshake is bounded by ``timeout``.  Skipped where an event loop already runs in this thread
+      (a notebook): Dask's own client then decides."""
+    import asyncio
     import socket
+
+    import dask.utils
+    from distributed.comm import connect
 
     host, _, port = address.split("://", 1)[1].rpartition(":")
     try:
         socket.create_connection((host.strip("[]"), int(port)), timeout=5).close()
     except ConnectionRefusedError:
         raise StudyError(f"cluster: no dask scheduler listens at {address} (connection refused)") from None
-    except (OSError, ValueError):  # no answer, an unknown host: Dask's own attempt says what it finds
+    except (OSError, ValueError):  # no answer, an unknown host: the handshake below says what it finds
         pass
-
-
-def _answers_within(address: str, timeout) -> None:
-    """:class:`StudyError` unless a Dask endpoint completes its handshake at ``address`` within
-    ``timeout`` (``distributed.comm.timeouts.connect``): a port that accepts connections but never
-    answers as a scheduler (another service, a stale forward) left ``distributed.Client`` waiting
-    for ever (seen here: no timeout covered it).  Skipped where an event loop already runs in this
-    thread (a notebook): Dask's own client then decides."""
-    import asyncio
-
-    import dask.utils
-    from distributed.comm import connect
-
     seconds = dask.utils.parse_timedelta(timeout, "s")
 
     async def probe():
@@ -180,8 +183,7 @@ def _answers_within(address: str, timeout) -> None:
     try:
         asyncio.run(probe())
     except (OSError, asyncio.TimeoutError, TimeoutError) as e:
-        raise StudyError(f"cluster: no dask scheduler answered at {address} within {timeout} "
-                         f"({type(e).__name__}; distributed.comm.timeouts.connect)") from None
+        raise _no_answer(address, timeout, e) from None
 
 
 def _distributed():
@@ -229,13 +231,11 @@ class Pool:
                 lc.close()
                 raise
         timeout = dask.config.get("distributed.comm.timeouts.connect")
-        _refused_at_once(spec.value)
-        _answers_within(spec.value, timeout)
+        _check_scheduler(spec.value, timeout)
         try:
             client = distributed.Client(spec.value, timeout=timeout)
         except (OSError, TimeoutError) as e:
-            raise StudyError(f"cluster: no dask scheduler answered at {spec.value} within {timeout} "
-                             f"({type(e).__name__}; distributed.comm.timeouts.connect)") from None
+            raise _no_answer(spec.value, timeout, e) from None
         return cls(client, None, spec.text if spec.text == spec.value else f"{spec.value} (from {spec.text})")
 
     def close(self) -> None:
