@@ -313,12 +313,17 @@ def test_force_never_deletes_a_figure_blfdsc_plot_drew(reference, tmp_path, caps
     assert snapshot(out) == before
 
 
-def test_force_refuses_a_file_changed_since_blfdsc_wrote_it(reference, tmp_path, capsys, monkeypatch):
-    out = tmp_path / "sweep"
+def _with_results_edited(reference, out, edit: bytes):
+    """A copy of the reference sweep at ``out`` whose results.nc a user has appended ``edit`` to;
+    (out, its snapshot)."""
     shutil.copytree(reference, out)
     with open(out / "results.nc", "ab") as fh:
-        fh.write(b"my edit")
-    before = snapshot(out)
+        fh.write(edit)
+    return out, snapshot(out)
+
+
+def test_force_refuses_a_file_changed_since_blfdsc_wrote_it(reference, tmp_path, capsys, monkeypatch):
+    out, before = _with_results_edited(reference, tmp_path / "sweep", b"my edit")
     _no_rollout(monkeypatch)
     msg = one_line_error(capsys, FORCE_ARGV + ["--out", str(out)])
     assert "holds 'results.nc', which changed since blfdsc wrote it" in msg, msg
@@ -681,11 +686,7 @@ def test_a_refused_directory_is_said_before_anything_else(reference, tmp_path, c
 
 def test_a_resume_never_writes_over_a_results_nc_you_edited(reference, tmp_path, capsys, monkeypatch):
     """results.nc is rewritten by every resume: only while it is the file blfdsc recorded."""
-    out = tmp_path / "edited"
-    shutil.copytree(reference, out)
-    with open(out / "results.nc", "ab") as fh:
-        fh.write(b"my annotation")
-    before = snapshot(out)
+    out, before = _with_results_edited(reference, tmp_path / "edited", b"my annotation")
     _no_rollout(monkeypatch)
     msg = one_line_error(capsys, ["sweep", *AXES, *FAST, "--out", str(out)])
     assert msg == (f"blfdsc: error: output directory {str(out)!r} holds 'results.nc', which changed since blfdsc wrote "
